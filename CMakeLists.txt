@@ -1,0 +1,56 @@
+cmake_minimum_required(VERSION 3.22)
+project(hsdslam VERSION 0.1.0 LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+option(HSDSLAM_WERROR "Treat warnings as errors" OFF)
+option(HSDSLAM_SANITIZE "Build with AddressSanitizer + UndefinedBehaviorSanitizer" OFF)
+option(HSDSLAM_BUILD_TESTS "Build the tests" ON)
+option(HSDSLAM_BUILD_BENCHMARKS "Build the Google benchmarks" ON)
+
+include(cmake/HsdslamHelpers.cmake)
+
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs features2d calib3d dnn)
+find_package(TBB REQUIRED)
+find_package(CLI11 REQUIRED)
+find_package(nlohmann_json 3 REQUIRED)
+find_package(spdlog REQUIRED)
+find_package(fmt REQUIRED)
+
+set(HSDSLAM_SHARED_DIR "${PROJECT_SOURCE_DIR}/../shared" CACHE PATH
+  "Folder with the real data sets (data/, models/); tests skip when it is absent")
+
+if(HSDSLAM_BUILD_TESTS)
+  enable_testing()
+  find_package(GTest REQUIRED)
+  include(GoogleTest)
+  add_library(hsdslam_testing INTERFACE)
+  target_include_directories(hsdslam_testing INTERFACE ${PROJECT_SOURCE_DIR})
+  target_compile_definitions(hsdslam_testing INTERFACE
+    HSDSLAM_DEFAULT_SHARED_DIR="${HSDSLAM_SHARED_DIR}")
+endif()
+if(HSDSLAM_BUILD_BENCHMARKS)
+  find_package(benchmark REQUIRED)
+endif()
+
+# One library per responsibility; the pipeline composes them.
+add_subdirectory(geometry)
+add_subdirectory(io)
+# add_subdirectory(eval)  # enabled when eval/ has sources
+
+# Libraries the hsdslam program links; each module adds itself above the apps.
+set(HSDSLAM_APP_LIBS hsdslam::geometry hsdslam::io)
+add_subdirectory(apps)
+if(HSDSLAM_BUILD_TESTS)
+  add_subdirectory(tests)
+endif()
+if(HSDSLAM_BUILD_BENCHMARKS)
+  add_subdirectory(bench)
+endif()

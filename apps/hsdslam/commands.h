@@ -1,0 +1,21 @@
+// The subcommands of the `hsdslam` program. Each Add*Command registers one subcommand whose
+// callback runs it through RunCommand.
+#pragma once
+
+#include <functional>
+#include <string>
+
+#include <CLI/CLI.hpp>
+
+namespace hsdslam::app {
+
+void AddInfoCommand(CLI::App& app);
+void AddEvalCommand(CLI::App& app);
+void AddEvalDepthCommand(CLI::App& app);
+void AddSynthCommand(CLI::App& app);
+
+// Runs a command body: an exception becomes one "error: ..." line on stderr and exit status 1
+// (thrown on as CLI::RuntimeError so that main returns it); a non-zero return is passed on too.
+void RunCommand(const std::function<int()>& body);
+
+}  // namespace hsdslam::app

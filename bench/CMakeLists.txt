@@ -1,0 +1,1 @@
+# Google benchmarks, one executable per stage; results go into docs/BENCHMARKS.md.

@@ -1,0 +1,1 @@
+hsdslam_module(geometry DEPS Eigen3::Eigen)
