@@ -15,7 +15,10 @@
 
 namespace hsdslam::io {
 
-enum class Channel { kColor, kRight, kDepth, kLidar, kGroundTruth };
+// kDepth: the dataset's own depth measurement delivered in Frame::depth (an RGB-D sensor, or the
+// exact rendered depth of a synthetic sequence). kGroundTruthDepth: reference depth for evaluation
+// (KITTI depth benchmark PNGs, rendered depth), from LoadGroundTruthDepth().
+enum class Channel { kColor, kRight, kDepth, kLidar, kGroundTruth, kGroundTruthDepth };
 std::string ChannelName(Channel c);
 
 struct Frame {
@@ -57,6 +60,10 @@ class Sequence {
   // LiDAR scan for frame i and its extrinsics (T_cam_lidar, to the left camera of Camera()).
   virtual std::optional<LidarScan> LoadLidar(size_t /*i*/) const { return std::nullopt; }
   virtual std::optional<geometry::SE3> T_cam_lidar() const { return std::nullopt; }
+  // Reference depth (CV_32FC1 metres, 0 = none) for frame i, aligned with Camera(), if any.
+  virtual std::optional<cv::Mat> LoadGroundTruthDepth(size_t /*i*/) const { return std::nullopt; }
+  // Camera height above the ground in metres when the rig defines it (KITTI: 1.65).
+  virtual std::optional<double> CameraHeight() const { return std::nullopt; }
   // Human-readable remarks made while opening (e.g. "no times.txt: 10 Hz assumed").
   const std::vector<std::string>& Notes() const { return notes_; }
 

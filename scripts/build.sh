@@ -10,6 +10,8 @@ exec 9>/tmp/hsdslam-build.lock
 flock 9
 if [ ! -f "$BUILD_DIR/CMakeCache.txt" ]; then
   cmake -S . -B "$BUILD_DIR" -G Ninja -DCMAKE_BUILD_TYPE=${BUILD_TYPE:-Release} ${CMAKE_ARGS:-}
+elif [ -n "${CMAKE_ARGS:-}" ]; then
+  cmake -S . -B "$BUILD_DIR" ${CMAKE_ARGS} >/dev/null
 fi
 if [ $# -gt 0 ]; then
   targets=()
