@@ -4,7 +4,9 @@
 
 add_library(hsdslam_options INTERFACE)
 target_compile_options(hsdslam_options INTERFACE -Wall -Wextra -Wpedantic -Wshadow -Wnon-virtual-dtor
-  -Wno-deprecated-enum-enum-conversion)
+  -Wno-deprecated-enum-enum-conversion
+  # GCC 12 reports false -Wrestrict positives inside libstdc++'s std::string at -O3 (GCC PR 105651).
+  $<$<CXX_COMPILER_ID:GNU>:-Wno-restrict>)
 if(HSDSLAM_WERROR)
   target_compile_options(hsdslam_options INTERFACE -Werror)
 endif()
