@@ -1,2 +1,20 @@
 # System tests that cross modules (real data, the hsdslam program itself) live here; unit tests
 # live beside their code.
+
+# `hsdslam info` end to end: runs the built program.
+add_executable(cli_info_tests cli_info_test.cc)
+target_link_libraries(cli_info_tests PRIVATE hsdslam::io hsdslam_testing GTest::gtest_main
+  nlohmann_json::nlohmann_json hsdslam_options)
+target_compile_definitions(cli_info_tests PRIVATE HSDSLAM_EXE="$<TARGET_FILE:hsdslam>")
+add_dependencies(cli_info_tests hsdslam)
+gtest_discover_tests(cli_info_tests DISCOVERY_TIMEOUT 60
+  PROPERTIES ENVIRONMENT "HSDSLAM_SHARED=${HSDSLAM_SHARED_DIR}")
+
+# `hsdslam eval` and `hsdslam eval-depth` end to end: runs the built program.
+add_executable(cli_eval_tests cli_eval_test.cc)
+target_link_libraries(cli_eval_tests PRIVATE hsdslam_testing GTest::gtest_main
+  nlohmann_json::nlohmann_json hsdslam_options)
+target_compile_definitions(cli_eval_tests PRIVATE HSDSLAM_BINARY="$<TARGET_FILE:hsdslam>")
+add_dependencies(cli_eval_tests hsdslam)
+gtest_discover_tests(cli_eval_tests DISCOVERY_TIMEOUT 60
+  PROPERTIES ENVIRONMENT "HSDSLAM_SHARED=${HSDSLAM_SHARED_DIR}")
