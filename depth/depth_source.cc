@@ -1,0 +1,324 @@
+#include "depth/depth_source.h"
+
+#include <cmath>
+#include <stdexcept>
+#include <utility>
+
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <spdlog/spdlog.h>
+
+#include "depth/npy.h"
+#include "io/depth_image.h"
+#include "io/error.h"
+#include "io/lidar.h"
+
+namespace hsdslam::depth {
+namespace {
+
+DepthMap Invalid(const geometry::PinholeCamera& cam) {
+  DepthMap m;
+  m.depth = cv::Mat::zeros(cam.height(), cam.width(), CV_32F);
+  m.valid = false;
+  return m;
+}
+
+// Maps from other tools may come at another resolution; nearest keeps invalid pixels invalid.
+cv::Mat FitToCamera(cv::Mat depth, const geometry::PinholeCamera& cam) {
+  if (depth.cols == cam.width() && depth.rows == cam.height()) return depth;
+  cv::Mat out;
+  cv::resize(depth, out, cv::Size(cam.width(), cam.height()), 0, 0, cv::INTER_NEAREST);
+  return out;
+}
+
+class NetworkSource : public DepthSource {
+ public:
+  explicit NetworkSource(const OnnxDepthOptions& o) : net_(o) {}
+  std::string Name() const override { return "network"; }
+  void CheckSequence(const io::Sequence& seq) const override {
+    if (net_.options().output == OutputKind::kDisparity && !(seq.Camera().fx() > 0)) {
+      throw std::invalid_argument("network: disparity output needs the camera's fx");
+    }
+  }
+  DepthMap ComputeFrame(const io::Sequence& seq, const io::Frame& frame) override {
+    const cv::Mat& img = frame.color.empty() ? frame.gray : frame.color;
+    NetworkOutput out = net_.Infer(img, seq.Camera().fx());
+    DepthMap m;
+    m.depth = FitToCamera(out.depth, seq.Camera());
+    m.valid = out.valid;
+    return m;
+  }
+
+ private:
+  OnnxDepthNetwork net_;
+};
+
+class StereoSource : public DepthSource {
+ public:
+  explicit StereoSource(StereoOptions o) : options_(std::move(o)) { options_.Check(); }
+  std::string Name() const override { return "stereo"; }
+  void CheckSequence(const io::Sequence& seq) const override {
+    if (!seq.Has(io::Channel::kRight) || !(seq.Baseline() > 0)) {
+      throw std::invalid_argument("stereo depth needs a right camera, but " + seq.Root().string() +
+                                  " (" + seq.Format() + ") has none");
+    }
+  }
+  DepthMap ComputeFrame(const io::Sequence& seq, const io::Frame& frame) override {
+    if (frame.right.empty()) return Invalid(seq.Camera());
+    const cv::Mat& left = frame.color.empty() ? frame.gray : frame.color;
+    StereoResult r = ComputeStereoDepth(left, frame.right, seq.Camera().fx(), seq.Baseline(),
+                                        options_);
+    DepthMap m;
+    m.depth = r.depth;
+    m.confidence = r.confidence;
+    return m;
+  }
+
+ private:
+  StereoOptions options_;
+};
+
+class SensorSource : public DepthSource {
+ public:
+  std::string Name() const override { return "sensor"; }
+  void CheckSequence(const io::Sequence& seq) const override {
+    if (!seq.Has(io::Channel::kDepth)) {
+      throw std::invalid_argument("sensor depth: " + seq.Root().string() + " (" + seq.Format() +
+                                  ") has no depth channel");
+    }
+  }
+  DepthMap ComputeFrame(const io::Sequence& seq, const io::Frame& frame) override {
+    if (frame.depth.empty()) return Invalid(seq.Camera());
+    DepthMap m;
+    m.depth = FitToCamera(frame.depth, seq.Camera());
+    return m;
+  }
+};
+
+class LidarSource : public DepthSource {
+ public:
+  std::string Name() const override { return "lidar"; }
+  void CheckSequence(const io::Sequence& seq) const override {
+    if (!seq.Has(io::Channel::kLidar) || !seq.T_cam_lidar()) {
+      throw std::invalid_argument("lidar depth: " + seq.Root().string() + " (" + seq.Format() +
+                                  ") has no LiDAR scans with extrinsics");
+    }
+  }
+  DepthMap ComputeFrame(const io::Sequence& seq, const io::Frame& frame) override {
+    const auto scan = seq.LoadLidar(frame.index);
+    const auto T = seq.T_cam_lidar();
+    if (!scan || !T) return Invalid(seq.Camera());
+    DepthMap m;
+    m.depth = io::ProjectLidarToDepth(*scan, *T, seq.Camera());
+    return m;
+  }
+};
+
+class GroundTruthSource : public DepthSource {
+ public:
+  std::string Name() const override { return "gt"; }
+  void CheckSequence(const io::Sequence& seq) const override {
+    if (!seq.Has(io::Channel::kGroundTruthDepth)) {
+      throw std::invalid_argument("gt depth: " + seq.Root().string() + " (" + seq.Format() +
+                                  ") has no ground-truth depth");
+    }
+  }
+  DepthMap ComputeFrame(const io::Sequence& seq, const io::Frame& frame) override {
+    auto gt = seq.LoadGroundTruthDepth(frame.index);
+    if (!gt || gt->empty()) return Invalid(seq.Camera());
+    DepthMap m;
+    m.depth = FitToCamera(*gt, seq.Camera());
+    return m;
+  }
+};
+
+// A folder of per-frame maps named like the frames' images.
+class FolderSource : public DepthSource {
+ public:
+  FolderSource(std::string name, std::filesystem::path dir, double png_scale)
+      : name_(std::move(name)), dir_(std::move(dir)), png_scale_(png_scale) {}
+  std::string Name() const override { return name_; }
+  void CheckSequence(const io::Sequence& seq) const override {
+    const auto dir = Folder(seq);
+    if (!std::filesystem::is_directory(dir)) {
+      throw io::IoError(dir, name_ == "predicted"
+                                 ? "no predicted_depth/ folder beside the sequence's images"
+                                 : "depth folder does not exist");
+    }
+  }
+  DepthMap ComputeFrame(const io::Sequence& seq, const io::Frame& frame) override {
+    const auto dir = Folder(seq);
+    const std::string stem = frame.name.empty() ? seq.FrameName(frame.index) : frame.name;
+    const auto file = FindDepthFile(dir, stem);
+    if (!file) {
+      spdlog::warn("{}: no depth map for frame {} in {}", name_, stem, dir.string());
+      return Invalid(seq.Camera());
+    }
+    DepthMap m;
+    m.depth = FitToCamera(ReadDepthFile(*file, png_scale_), seq.Camera());
+    return m;
+  }
+
+ private:
+  std::filesystem::path Folder(const io::Sequence& seq) const {
+    if (!dir_.empty()) return dir_;
+    // A rendered KITTI-layout sequence keeps predicted_depth/ in its root next to image_2/.
+    return seq.Root() / "predicted_depth";
+  }
+  std::string name_;
+  std::filesystem::path dir_;
+  double png_scale_;
+};
+
+// Applies scale recovery to an up-to-scale source, with an optional metric reference source.
+class ScaledSource : public DepthSource {
+ public:
+  ScaledSource(std::unique_ptr<DepthSource> inner, std::unique_ptr<DepthSource> reference,
+               ScaleRecoveryOptions options)
+      : inner_(std::move(inner)), reference_(std::move(reference)), options_(std::move(options)) {}
+  std::string Name() const override {
+    std::string name = inner_->Name() + "+scale-" + ScaleMethodName(options_.method);
+    if (reference_) name.append("(").append(reference_->Name()).append(")");
+    return name;
+  }
+  void CheckSequence(const io::Sequence& seq) const override {
+    inner_->CheckSequence(seq);
+    if (reference_) reference_->CheckSequence(seq);
+    Resolved(seq).Check();
+  }
+  DepthMap ComputeFrame(const io::Sequence& seq, const io::Frame& frame) override {
+    if (!recovery_) recovery_.emplace(Resolved(seq));
+    DepthMap m = inner_->ComputeFrame(seq, frame);
+    cv::Mat ref;
+    if (reference_) {
+      DepthMap r = reference_->ComputeFrame(seq, frame);
+      if (r.valid) ref = r.depth;
+    }
+    if (!m.valid) {
+      // Keep the history untouched: an invalid frame has no depth to scale.
+      FrameScale fs;
+      fs.method = ScaleMethodName(options_.method);
+      m.scale = fs;
+      return m;
+    }
+    m.scale = recovery_->Next(m.depth, ref, seq.Camera());
+    if (!m.scale->known) {
+      // Unscaled network depth must not pass for metric depth.
+      m.depth.setTo(0.0f);
+      m.valid = false;
+    }
+    return m;
+  }
+
+ private:
+  ScaleRecoveryOptions Resolved(const io::Sequence& seq) const {
+    ScaleRecoveryOptions o = options_;
+    if (o.camera_height <= 0 && seq.CameraHeight()) o.camera_height = *seq.CameraHeight();
+    return o;
+  }
+  std::unique_ptr<DepthSource> inner_;
+  std::unique_ptr<DepthSource> reference_;
+  ScaleRecoveryOptions options_;
+  std::optional<ScaleRecovery> recovery_;
+};
+
+std::unique_ptr<DepthSource> MakeBase(const DepthSourceOptions& o) {
+  if (o.source == "network") return std::make_unique<NetworkSource>(o.network);
+  if (o.source == "stereo") return std::make_unique<StereoSource>(o.stereo);
+  if (o.source == "sensor") return std::make_unique<SensorSource>();
+  if (o.source == "lidar") return std::make_unique<LidarSource>();
+  if (o.source == "gt") return std::make_unique<GroundTruthSource>();
+  if (o.source == "predicted") {
+    return std::make_unique<FolderSource>("predicted", o.depth_dir, o.png_scale);
+  }
+  if (o.source == "file") return std::make_unique<FolderSource>("file", o.depth_dir, o.png_scale);
+  throw std::invalid_argument("unknown depth source '" + o.source + "'");
+}
+
+}  // namespace
+
+const std::vector<std::string>& DepthSourceNames() {
+  static const std::vector<std::string> kNames = {"network", "stereo", "sensor",   "lidar",
+                                                  "gt",      "predicted", "file"};
+  return kNames;
+}
+
+void DepthSourceOptions::Check() const {
+  bool known = false;
+  for (const auto& n : DepthSourceNames()) known = known || n == source;
+  if (!known) {
+    std::string list;
+    for (const auto& n : DepthSourceNames()) list += (list.empty() ? "" : ", ") + n;
+    throw std::invalid_argument("unknown depth source '" + source + "' (one of: " + list + ")");
+  }
+  if (source == "network") network.Check();
+  if (source == "stereo") stereo.Check();
+  if (source == "file" && depth_dir.empty()) {
+    throw std::invalid_argument("depth source 'file' needs a folder (--depth-dir)");
+  }
+  if (!(png_scale > 0)) throw std::invalid_argument("png scale must be > 0");
+  if (!scale_reference.empty() && scale_reference != "lidar" && scale_reference != "stereo") {
+    throw std::invalid_argument("scale reference must be lidar or stereo, got '" +
+                                scale_reference + "'");
+  }
+  if (scale.window < 1) throw std::invalid_argument("scale: window must be >= 1");
+  scale.ground.Check();
+}
+
+std::unique_ptr<DepthSource> MakeDepthSource(const DepthSourceOptions& options) {
+  options.Check();
+  auto base = MakeBase(options);
+  if (options.scale.method == ScaleMethod::kNone) return base;
+  std::unique_ptr<DepthSource> reference;
+  if (options.scale.method == ScaleMethod::kLidar) {
+    reference = std::make_unique<LidarSource>();
+  } else if (options.scale.method == ScaleMethod::kSparse) {
+    if (options.scale_reference == "stereo") {
+      reference = std::make_unique<StereoSource>(options.stereo);
+    } else {
+      // Empty reference name resolves to LiDAR here; the CLI picks stereo for scan-less data.
+      reference = std::make_unique<LidarSource>();
+    }
+  }
+  return std::make_unique<ScaledSource>(std::move(base), std::move(reference), options.scale);
+}
+
+cv::Mat ReadDepthFile(const std::filesystem::path& file, double png_scale) {
+  if (!std::filesystem::is_regular_file(file)) throw io::IoError(file, "depth file does not exist");
+  const std::string ext = file.extension().string();
+  cv::Mat d;
+  if (ext == ".npy") {
+    d = ReadNpy(file);
+  } else if (ext == ".png") {
+    d = io::ReadDepthPng(file, png_scale);
+  } else {
+    const cv::Mat raw = cv::imread(file.string(), cv::IMREAD_UNCHANGED);
+    if (raw.empty()) {
+      throw io::IoError(file, "depth map does not decode (for EXR, OpenCV needs "
+                              "OPENCV_IO_ENABLE_OPENEXR=1)");
+    }
+    if (raw.channels() != 1 || (raw.depth() != CV_32F && raw.depth() != CV_64F)) {
+      throw io::IoError(file, "depth map must be single-channel float (metres)");
+    }
+    raw.convertTo(d, CV_32F);
+  }
+  // Non-finite and negative values mean "no data".
+  for (int r = 0; r < d.rows; ++r) {
+    float* p = d.ptr<float>(r);
+    for (int c = 0; c < d.cols; ++c) {
+      if (!std::isfinite(p[c]) || p[c] < 0) p[c] = 0.0f;
+    }
+  }
+  return d;
+}
+
+std::optional<std::filesystem::path> FindDepthFile(const std::filesystem::path& dir,
+                                                   const std::string& name) {
+  for (const char* ext : {".png", ".npy", ".pfm", ".exr", ".tiff", ".tif"}) {
+    auto f = dir / (name + ext);
+    if (std::filesystem::is_regular_file(f)) return f;
+  }
+  return std::nullopt;
+}
+
+}  // namespace hsdslam::depth
