@@ -3,7 +3,7 @@
 
 # `hsdslam info` end to end: runs the built program.
 add_executable(cli_info_tests cli_info_test.cc)
-target_link_libraries(cli_info_tests PRIVATE hsdslam::io hsdslam_testing GTest::gtest_main
+target_link_libraries(cli_info_tests PRIVATE hsdslam::io ${OpenCV_LIBS} hsdslam_testing GTest::gtest_main
   nlohmann_json::nlohmann_json hsdslam_options)
 target_compile_definitions(cli_info_tests PRIVATE HSDSLAM_EXE="$<TARGET_FILE:hsdslam>")
 add_dependencies(cli_info_tests hsdslam)
@@ -17,4 +17,13 @@ target_link_libraries(cli_eval_tests PRIVATE hsdslam_testing GTest::gtest_main
 target_compile_definitions(cli_eval_tests PRIVATE HSDSLAM_BINARY="$<TARGET_FILE:hsdslam>")
 add_dependencies(cli_eval_tests hsdslam)
 gtest_discover_tests(cli_eval_tests DISCOVERY_TIMEOUT 60
+  PROPERTIES ENVIRONMENT "HSDSLAM_SHARED=${HSDSLAM_SHARED_DIR}")
+
+# `hsdslam eval-surface` end to end: writes PLY files and runs the built program.
+add_executable(cli_eval_surface_tests cli_eval_surface_test.cc)
+target_link_libraries(cli_eval_surface_tests PRIVATE hsdslam::io hsdslam::geometry hsdslam_testing
+  GTest::gtest_main nlohmann_json::nlohmann_json hsdslam_options)
+target_compile_definitions(cli_eval_surface_tests PRIVATE HSDSLAM_BINARY="$<TARGET_FILE:hsdslam>")
+add_dependencies(cli_eval_surface_tests hsdslam)
+gtest_discover_tests(cli_eval_surface_tests DISCOVERY_TIMEOUT 60
   PROPERTIES ENVIRONMENT "HSDSLAM_SHARED=${HSDSLAM_SHARED_DIR}")

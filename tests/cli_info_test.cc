@@ -7,6 +7,8 @@
 
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 
 #include "io/testing_datasets.h"
 #include "tests/testing.h"
@@ -111,6 +113,31 @@ TEST(CliInfo, HelpHasAnExample) {
   EXPECT_EQ(r.status, 0);
   EXPECT_NE(r.out.find("Example:\n  hsdslam info"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("--json"), std::string::npos) << r.out;
+}
+
+}  // namespace
+
+namespace {
+
+TEST(CliInfo, ContactSheetShowsEachChosenFrameBesideItsDepth) {
+  const fs::path dir = hsdslam::testing::SharedData("tum-rgbd/rgbd_dataset_freiburg1_xyz_first37");
+  HSDSLAM_REQUIRE_DATA(dir);
+  const fs::path scratch = hsdslam::testing::TempDir("cli");
+  const fs::path sheet = scratch / "sheet.png";
+  const Result r = RunHsdslam("info '" + dir.string() + "' --contact-sheet '" + sheet.string() +
+                                  "' --sheet-frames 3",
+                              scratch);
+  ASSERT_EQ(r.status, 0) << r.err;
+  const cv::Mat img = cv::imread(sheet.string(), cv::IMREAD_COLOR);
+  ASSERT_FALSE(img.empty());
+  // Three rows of 620x465 tiles (640x480 scaled to 620 wide), image and depth side by side.
+  EXPECT_EQ(img.cols, 2 * 620);
+  EXPECT_EQ(img.rows, 3 * 465);
+  // The depth half of each row is not blank: TUM frames carry sensor depth.
+  const cv::Mat depth_half = img(cv::Rect(620, 40, 620, 400));
+  cv::Mat grey;
+  cv::cvtColor(depth_half, grey, cv::COLOR_BGR2GRAY);
+  EXPECT_GT(cv::countNonZero(grey), 620 * 400 / 2);
 }
 
 }  // namespace

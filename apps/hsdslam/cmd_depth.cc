@@ -15,6 +15,7 @@
 #include "apps/hsdslam/commands.h"
 #include "apps/hsdslam/depth_cli.h"
 #include "apps/hsdslam/progress.h"
+#include "depth/depth_colormap.h"
 #include "io/depth_image.h"
 #include "io/error.h"
 
@@ -30,38 +31,6 @@ struct DepthArgs {
   bool preview = true;
   bool confidence = false;
 };
-
-// Inverse depth between its 2nd and 98th percentiles as a colour map; invalid pixels black.
-cv::Mat Colorize(const cv::Mat& depth) {
-  std::vector<float> inv;
-  inv.reserve(depth.total());
-  for (int r = 0; r < depth.rows; ++r) {
-    const float* d = depth.ptr<float>(r);
-    for (int c = 0; c < depth.cols; ++c) {
-      if (d[c] > 0) inv.push_back(1.0f / d[c]);
-    }
-  }
-  cv::Mat out = cv::Mat::zeros(depth.size(), CV_8UC3);
-  if (inv.empty()) return out;
-  auto pct = [&](double p) {
-    auto it = inv.begin() + static_cast<std::ptrdiff_t>(p * static_cast<double>(inv.size() - 1));
-    std::nth_element(inv.begin(), it, inv.end());
-    return *it;
-  };
-  const float lo = pct(0.02), hi = pct(0.98);
-  const float span = std::max(hi - lo, 1e-6f);
-  cv::Mat grey(depth.size(), CV_8U, cv::Scalar(0));
-  for (int r = 0; r < depth.rows; ++r) {
-    const float* d = depth.ptr<float>(r);
-    uint8_t* g = grey.ptr<uint8_t>(r);
-    for (int c = 0; c < depth.cols; ++c) {
-      if (d[c] > 0) g[c] = cv::saturate_cast<uint8_t>(255.0f * (1.0f / d[c] - lo) / span);
-    }
-  }
-  cv::applyColorMap(grey, out, cv::COLORMAP_MAGMA);
-  out.setTo(cv::Scalar(0, 0, 0), depth <= 0);
-  return out;
-}
 
 int RunDepth(const DepthArgs& args) {
   const auto seq = io::OpenSequence(args.sequence);
@@ -97,7 +66,7 @@ int RunDepth(const DepthArgs& args) {
     io::WriteDepthPng(out / (name + ".png"), d.depth, 256.0);
     if (args.preview) {
       const auto file = out / "preview" / (name + ".jpg");
-      if (!cv::imwrite(file.string(), Colorize(d.depth))) throw io::IoError(file, "cannot write");
+      if (!cv::imwrite(file.string(), depth::ColorizeDepth(d.depth))) throw io::IoError(file, "cannot write");
     }
     if (args.confidence && !d.confidence.empty()) {
       cv::Mat c8;

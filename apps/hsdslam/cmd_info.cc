@@ -1,12 +1,19 @@
 // `hsdslam info PATH [--json OUT]`: what a dataset folder holds, as the readers see it.
+#include <algorithm>
+#include <cmath>
 #include <fstream>
 #include <iostream>
 #include <string>
+#include <vector>
 
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
 
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
 #include "apps/hsdslam/commands.h"
+#include "depth/depth_colormap.h"
 #include "io/error.h"
 #include "io/sequence.h"
 
@@ -17,7 +24,43 @@ namespace {
 struct InfoArgs {
   std::string path;
   std::string json_out;
+  std::string contact_sheet;
+  size_t sheet_frames = 4;
 };
+
+// One row per chosen frame: the image beside its depth (the frame's own depth, else the reference
+// depth), so that a person sees at a glance what a sequence holds and whether depth lines up.
+void WriteContactSheet(const io::Sequence& seq, size_t count, const std::string& file) {
+  if (seq.NumFrames() == 0) throw io::IoError(file, "the sequence has no frames to show");
+  count = std::max<size_t>(1, std::min(count, seq.NumFrames()));
+  constexpr int kTileWidth = 620;
+  std::vector<cv::Mat> rows;
+  for (size_t k = 0; k < count; ++k) {
+    const size_t i = count == 1 ? 0 : k * (seq.NumFrames() - 1) / (count - 1);
+    const io::Frame frame = seq.LoadFrame(i);
+    cv::Mat image = frame.color;
+    if (image.empty()) cv::cvtColor(frame.gray, image, cv::COLOR_GRAY2BGR);
+    cv::Mat depth = frame.depth;
+    if (depth.empty()) depth = seq.LoadGroundTruthDepth(i).value_or(cv::Mat());
+    cv::Mat depth_image = depth.empty() ? cv::Mat(image.size(), CV_8UC3, cv::Scalar(40, 40, 40))
+                                        : depth::ColorizeDepth(depth);
+    if (depth_image.size() != image.size()) cv::resize(depth_image, depth_image, image.size());
+    const double s = static_cast<double>(kTileWidth) / image.cols;
+    const cv::Size tile(kTileWidth, std::max(1, static_cast<int>(std::lround(image.rows * s))));
+    cv::resize(image, image, tile, 0, 0, cv::INTER_AREA);
+    cv::resize(depth_image, depth_image, tile, 0, 0, cv::INTER_NEAREST);
+    cv::putText(image, fmt::format("frame {} ({}), t = {:.2f} s", i, frame.name, frame.timestamp),
+                {8, 22}, cv::FONT_HERSHEY_SIMPLEX, 0.6, cv::Scalar(0, 255, 255), 2);
+    cv::putText(depth_image, depth.empty() ? "no depth" : "depth (near = bright)", {8, 22},
+                cv::FONT_HERSHEY_SIMPLEX, 0.6, cv::Scalar(255, 255, 255), 2);
+    cv::Mat row;
+    cv::hconcat(image, depth_image, row);
+    rows.push_back(row);
+  }
+  cv::Mat sheet;
+  cv::vconcat(rows, sheet);
+  if (!cv::imwrite(file, sheet)) throw io::IoError(file, "cannot write the contact sheet");
+}
 
 int RunInfo(const InfoArgs& args) {
   const std::unique_ptr<io::Sequence> seq = io::OpenSequence(args.path);
@@ -83,6 +126,10 @@ int RunInfo(const InfoArgs& args) {
     out.close();
     if (!out) throw io::IoError(args.json_out, "write failed");
   }
+  if (!args.contact_sheet.empty()) {
+    WriteContactSheet(*seq, args.sheet_frames, args.contact_sheet);
+    std::cout << "contact sheet: " << args.contact_sheet << "\n";
+  }
   return 0;
 }
 
@@ -101,9 +148,15 @@ void AddInfoCommand(CLI::App& app) {
                   "Also write the summary as JSON (keys format, frames, width, height, fx, fy, "
                   "cx, cy, baseline, rate_hz, channels, gt_path_length_m; the last is null "
                   "without ground truth)");
+  sub->add_option("--contact-sheet", args->contact_sheet,
+                  "Also write a PNG of a few frames, each beside its depth");
+  sub->add_option("--sheet-frames", args->sheet_frames, "Frames on the contact sheet")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 32));
   sub->footer(
       "Example:\n"
-      "  hsdslam info ../shared/data/tum-rgbd/rgbd_dataset_freiburg1_xyz_first37 --json info.json");
+      "  hsdslam info ../shared/data/tum-rgbd/rgbd_dataset_freiburg1_xyz_first37 --json info.json\n"
+      "  hsdslam info out/demo --contact-sheet out/demo/contact_sheet.png");
   sub->callback([args] { RunCommand([args] { return RunInfo(*args); }); });
 }
 
