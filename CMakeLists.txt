@@ -23,6 +23,8 @@ find_package(CLI11 REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)
 find_package(spdlog REQUIRED)
 find_package(fmt REQUIRED)
+find_package(Ceres REQUIRED)
+find_package(nanoflann REQUIRED)
 
 set(HSDSLAM_SHARED_DIR "${PROJECT_SOURCE_DIR}/../shared" CACHE PATH
   "Folder with the real data sets (data/, models/); tests skip when it is absent")
@@ -43,10 +45,15 @@ endif()
 # One library per responsibility; the pipeline composes them.
 add_subdirectory(geometry)
 add_subdirectory(io)
-# add_subdirectory(eval)  # enabled when eval/ has sources
+add_subdirectory(eval)
+add_subdirectory(sparse)
+add_subdirectory(depth)
+add_subdirectory(dense)
+find_package(embree 3 REQUIRED)  # ray casting in synth/
+add_subdirectory(synth)
 
 # Libraries the hsdslam program links; each module adds itself above the apps.
-set(HSDSLAM_APP_LIBS hsdslam::geometry hsdslam::io)
+set(HSDSLAM_APP_LIBS hsdslam::geometry hsdslam::io hsdslam::sparse hsdslam::depth hsdslam::eval hsdslam::dense hsdslam::synth)
 add_subdirectory(apps)
 if(HSDSLAM_BUILD_TESTS)
   add_subdirectory(tests)
