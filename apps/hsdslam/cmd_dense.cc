@@ -1,0 +1,156 @@
+// hsdslam dense: dense-only RGB-D SLAM (ElasticFusion mode without loop closure): frame-to-model
+// tracking from the previous pose and surfel fusion, writing the trajectory, the map and timings.
+#include <algorithm>
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+#include <spdlog/spdlog.h>
+
+#include "apps/hsdslam/commands.h"
+#include "apps/hsdslam/depth_cli.h"
+#include "apps/hsdslam/progress.h"
+#include "dense/dense_slam.h"
+#include "dense/surfel_export.h"
+#include "io/error.h"
+#include "io/ply.h"
+#include "io/sequence.h"
+#include "io/trajectory.h"
+
+namespace hsdslam::app {
+namespace {
+
+namespace fs = std::filesystem;
+
+struct DenseArgs {
+  std::string sequence;
+  std::string out;
+  DepthCliOptions depth;
+  size_t frames = 0;  // 0 = all
+  float max_depth = 80.0f;
+  float w_rgb = 0.1f;
+  float icp_dist = 0.10f;
+  bool prealign = false;
+  bool filtered_vertices = false;
+};
+
+double Median(std::vector<double> v) {
+  if (v.empty()) return 0.0;
+  auto mid = v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2);
+  std::nth_element(v.begin(), mid, v.end());
+  return *mid;
+}
+
+int RunDense(const DenseArgs& args) {
+  const auto seq = io::OpenSequence(args.sequence);
+  auto source = MakeDepthSourceFromCli(args.depth, *seq);
+  const size_t n = args.frames > 0 ? std::min(args.frames, seq->NumFrames()) : seq->NumFrames();
+  if (n == 0) throw io::IoError(args.sequence, "the sequence has no frames");
+  const fs::path out(args.out);
+  fs::create_directories(out);
+
+  dense::DenseSlamOptions options;
+  options.preprocess.max_depth = args.max_depth;
+  options.prediction_max_depth = args.max_depth;
+  options.tracker.w_rgb = args.w_rgb;
+  options.tracker.icp_max_dist_m = args.icp_dist;
+  options.tracker.rotation_prealign = args.prealign;
+  options.tracker.filtered_live_vertices = args.filtered_vertices;
+  options.Check();
+  dense::DenseSlam slam(seq->Camera(), options);
+
+  std::ofstream csv(out / "timing.csv");
+  if (!csv) throw io::IoError(out / "timing.csv", "cannot write");
+  csv << "frame,name,tracked,fused,load_ms,depth_ms,preprocess_ms,tracking_ms,prediction_ms,"
+         "fusion_ms,total_ms,surfels,surfels_in_view,icp_inliers,icp_rms_m,rgb_inliers,"
+         "max_cov_diag,failure\n";
+  io::Trajectory traj;
+  std::vector<double> t_track, t_fuse, t_pred, t_total;
+  size_t tracked = 0;
+  ProgressBar bar("dense", n);
+  for (size_t i = 0; i < n; ++i) {
+    auto t0 = std::chrono::steady_clock::now();
+    const io::Frame frame = seq->LoadFrame(i);
+    const double load_ms =
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    t0 = std::chrono::steady_clock::now();
+    const depth::DepthMap dm = source->ComputeFrame(*seq, frame);
+    const double depth_ms =
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    const cv::Mat& image = frame.color.empty() ? frame.gray : frame.color;
+    const dense::DenseFrameResult r = slam.Process(image, dm.depth);
+    tracked += r.tracked;
+    traj.stamps.push_back(frame.timestamp);
+    traj.poses.push_back(r.T_world_cam);
+    const double total = r.ms_preprocess + r.ms_tracking + r.ms_prediction + r.ms_fusion;
+    t_track.push_back(r.ms_tracking);
+    t_fuse.push_back(r.ms_fusion);
+    t_pred.push_back(r.ms_prediction);
+    t_total.push_back(total);
+    std::string why = r.failure;
+    std::replace(why.begin(), why.end(), ',', ';');
+    csv << i << ',' << frame.name << ',' << r.tracked << ',' << r.fused << ',' << load_ms << ','
+        << depth_ms << ',' << r.ms_preprocess << ',' << r.ms_tracking << ',' << r.ms_prediction
+        << ',' << r.ms_fusion << ',' << total << ',' << r.surfels << ',' << r.surfels_in_view
+        << ',' << r.tracking.icp_inliers << ',' << r.tracking.icp_rms << ','
+        << r.tracking.rgb_inliers << ',' << r.tracking.max_cov_diag << ',' << why << '\n';
+    if (!r.tracked) spdlog::debug("frame {}: tracking failed: {}", i, r.failure);
+    bar.Update(i + 1);
+  }
+  io::WriteTumTrajectory(out / "trajectory.tum", traj);
+  io::WriteKittiTrajectory(out / "trajectory.kitti", traj);
+  const io::PointCloud cloud = dense::StableSurfelCloud(slam.map());
+  io::WritePly(out / "map.ply", cloud);
+
+  nlohmann::json summary;
+  summary["sequence"] = args.sequence;
+  summary["depth_source"] = source->Name();
+  summary["frames"] = n;
+  summary["tracked"] = tracked;
+  summary["failed"] = n - tracked;
+  summary["surfels"] = slam.map().size();
+  summary["stable_surfels"] = cloud.size();
+  summary["median_ms"] = {{"tracking", Median(t_track)},
+                          {"prediction", Median(t_pred)},
+                          {"fusion", Median(t_fuse)},
+                          {"total", Median(t_total)}};
+  const double med = Median(t_total);
+  summary["median_fps"] = med > 0 ? 1000.0 / med : 0.0;
+  std::ofstream(out / "summary.json") << summary.dump(2) << '\n';
+  spdlog::info("dense: {} frames, {} tracked, {} surfels ({} stable), median {:.1f} ms/frame -> {}",
+               n, tracked, slam.map().size(), cloud.size(), med, out.string());
+  return 0;
+}
+
+}  // namespace
+
+void AddDenseCommand(CLI::App& app) {
+  auto args = std::make_shared<DenseArgs>();
+  args->depth.source = "sensor";
+  auto* sub = app.add_subcommand(
+      "dense", "Dense-only RGB-D SLAM: surfel fusion with frame-to-model tracking (no loop closure)");
+  sub->add_option("SEQUENCE", args->sequence, "Sequence folder (7-Scenes, TUM RGB-D, KITTI, ...)")
+      ->required();
+  sub->add_option("--out", args->out, "Output folder")->required();
+  AddDepthOptions(*sub, args->depth);
+  sub->add_option("--frames", args->frames, "Process only the first N frames (0 = all)");
+  sub->add_option("--depth-cutoff", args->max_depth,
+                  "Fuse and track only depth up to this (metres; EF indoor default 3)")
+      ->capture_default_str();
+  sub->add_option("--w-rgb", args->w_rgb, "Weight of the photometric term in the joint cost")
+      ->capture_default_str();
+  sub->add_option("--icp-dist", args->icp_dist, "ICP association distance gate (metres)")
+      ->capture_default_str();
+  sub->add_flag("--prealign", args->prealign, "Rotation-only photometric pre-alignment");
+  sub->add_flag("--filtered-vertices", args->filtered_vertices,
+                "Track with points from the bilateral-filtered depth (EF) instead of the raw depth");
+  sub->footer(
+      "Writes OUT/trajectory.tum, OUT/trajectory.kitti, OUT/map.ply (stable surfels), "
+      "OUT/timing.csv and OUT/summary.json.\n\nExample:\n"
+      "  hsdslam dense ../shared/data/7scenes --depth sensor --out runs/7scenes-dense");
+  sub->callback([args] { RunCommand([args] { return RunDense(*args); }); });
+}
+
+}  // namespace hsdslam::app

@@ -1,0 +1,130 @@
+#include "dense/dense_slam.h"
+
+#include <cmath>
+#include <cstdio>
+#include <limits>
+#include <vector>
+
+#include <gtest/gtest.h>
+
+#include "dense/test_scene.h"
+#include "geometry/umeyama.h"
+#include "io/sequence.h"
+#include "tests/testing.h"
+
+namespace hsdslam::dense {
+namespace {
+
+using geometry::SE3;
+using geometry::SO3;
+using geometry::Vec3;
+
+SE3 PathPose(int k) {
+  return SE3(SO3::Exp(Vec3(0.004 * k, 0.012 * k, -0.003 * k)),
+             Vec3(0.015 * k, -0.006 * k, 0.02 * k));
+}
+
+TEST(DenseSlam, OptionsCheckCoversEveryPart) {
+  DenseSlamOptions o;
+  EXPECT_NO_THROW(o.Check());
+  o.fusion.new_surfel_stride = 0;
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+  o = {};
+  o.tracker.w_rgb = -1;
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+  o = {};
+  o.preprocess.min_depth = -1;
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+  o = {};
+  o.map.c_stable = 0;
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+  geometry::Distortion dist;
+  dist.k1 = 0.2;
+  EXPECT_THROW(DenseSlam(geometry::PinholeCamera(64, 48, 50, 50, 32, 24, dist)),
+               std::invalid_argument);
+}
+
+// A synthetic sequence with exact depth; frames 5 (NaN depth) and 6 (no depth) must fail and must
+// not touch the map; tracking resumes afterwards from the last good pose.
+TEST(DenseSlam, TracksSyntheticSequenceAndNeverFusesFailedFrames) {
+  testing::BoxRoom room;
+  const geometry::PinholeCamera cam(160, 120, 80, 80, 79.5, 59.5);
+  DenseSlamOptions opts;
+  // Exact depth needs no denoising; the bilateral filter would tilt the normals of the steep walls
+  // at this low resolution by a few millimetres' worth of error.
+  opts.preprocess.bilateral_radius = 0;
+  DenseSlam slam(cam, opts);
+  double max_err = 0.0;
+  for (int k = 0; k < 12; ++k) {
+    cv::Mat depth, bgr;
+    room.Render(cam, PathPose(k), &depth, &bgr);
+    if (k == 5) depth.setTo(std::numeric_limits<float>::quiet_NaN());
+    if (k == 6) depth.setTo(0.0f);
+    const size_t before = slam.map().size();
+    const DenseFrameResult r = slam.Process(bgr, depth);
+    if (k == 5 || k == 6) {
+      EXPECT_FALSE(r.tracked) << k;
+      EXPECT_FALSE(r.fused) << k;
+      EXPECT_FALSE(r.failure.empty()) << k;
+      EXPECT_EQ(slam.map().size(), before) << k;
+      continue;
+    }
+    ASSERT_TRUE(r.tracked) << k << ": " << r.failure;
+    EXPECT_TRUE(r.fused);
+    const SE3 err = PathPose(k).Inverse() * r.T_world_cam;
+    max_err = std::max(max_err, err.Translation().norm());
+    EXPECT_GT(r.surfels, 0u);
+  }
+  EXPECT_LT(max_err, 0.002);
+  std::printf("synthetic 12 frames: max position error %.2f mm, %zu surfels\n", 1e3 * max_err,
+              slam.map().size());
+}
+
+TEST(DenseSlam, SameInputGivesSameOutput) {
+  testing::BoxRoom room;
+  const geometry::PinholeCamera cam(96, 72, 80, 80, 47.5, 35.5);
+  auto run = [&] {
+    DenseSlam slam(cam);
+    std::vector<SE3> poses;
+    for (int k = 0; k < 4; ++k) {
+      cv::Mat depth, bgr;
+      room.Render(cam, PathPose(k), &depth, &bgr);
+      poses.push_back(slam.Process(bgr, depth).T_world_cam);
+    }
+    return std::make_pair(poses, slam.map().size());
+  };
+  const auto a = run(), b = run();
+  EXPECT_EQ(a.second, b.second);
+  for (size_t i = 0; i < a.first.size(); ++i) {
+    EXPECT_EQ(a.first[i].Matrix(), b.first[i].Matrix()) << i;
+  }
+}
+
+// Real data: the first 60 frames of the 7-Scenes sequence with its sensor depth (scaled down
+// to keep the test fast; the full 600-frame run is measured with `hsdslam dense`, see
+// docs/BENCHMARKS.md). Measured: ATE RMSE 0.0059 m; the bound leaves a margin.
+TEST(DenseSlam, SevenScenesFirst60FramesAte) {
+  const auto root = hsdslam::testing::SharedData("7scenes");
+  HSDSLAM_REQUIRE_DATA(root);
+  const auto seq = io::OpenSequence(root);
+  const size_t n = std::min<size_t>(60, seq->NumFrames());
+  DenseSlam slam(seq->Camera());
+  std::vector<Vec3> est, gt;
+  int failed = 0;
+  for (size_t i = 0; i < n; ++i) {
+    const io::Frame f = seq->LoadFrame(i);
+    const DenseFrameResult r = slam.Process(f.color.empty() ? f.gray : f.color, f.depth);
+    failed += !r.tracked;
+    ASSERT_TRUE(f.T_world_cam.has_value());
+    est.push_back(r.T_world_cam.Translation());
+    gt.push_back(f.T_world_cam->Translation());
+  }
+  const geometry::AlignmentResult al = geometry::UmeyamaAlign(est, gt, false);
+  std::printf("7-Scenes frames 0-%zu: ATE RMSE %.4f m, %d failed frames, %zu surfels\n", n - 1,
+              al.rmse, failed, slam.map().size());
+  EXPECT_LT(al.rmse, 0.015);
+  EXPECT_EQ(failed, 0);
+}
+
+}  // namespace
+}  // namespace hsdslam::dense

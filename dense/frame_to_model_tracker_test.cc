@@ -1,0 +1,147 @@
+#include "dense/frame_to_model_tracker.h"
+
+#include <cmath>
+#include <cstdio>
+#include <limits>
+
+#include <gtest/gtest.h>
+
+#include "dense/test_scene.h"
+
+namespace hsdslam::dense {
+namespace {
+
+using geometry::SE3;
+using geometry::SO3;
+using geometry::Vec3;
+
+const SE3 kT(SO3::Exp(Vec3(0.05, -0.1, 0.03)), Vec3(0.1, -0.05, 0.2));
+
+TEST(Tracker, IcpJacobianMatchesNumeric) {
+  const Eigen::Vector3d v_live(0.3, -0.2, 2.0), v_model(0.45, -0.3, 2.1);
+  const Eigen::Vector3d n = Eigen::Vector3d(0.2, -0.3, -1.0).normalized();
+  Vec6 J;
+  IcpResidual(kT, v_live, v_model, n, &J);
+  const double eps = 1e-6;
+  for (int k = 0; k < 6; ++k) {
+    Vec6 d = Vec6::Zero();
+    d[k] = eps;
+    const double rp = IcpResidual(SE3::Exp(d) * kT, v_live, v_model, n, nullptr);
+    const double rm = IcpResidual(SE3::Exp(-d) * kT, v_live, v_model, n, nullptr);
+    EXPECT_NEAR(J[k], (rp - rm) / (2 * eps), 1e-6) << k;
+  }
+}
+
+TEST(Tracker, PhotometricJacobianMatchesNumeric) {
+  // The image samples a smooth function; the numeric derivative is taken of that function
+  // itself, so it checks the chain rule (projection, pose) and the gradient images together.
+  const geometry::PinholeCamera cam(120, 90, 100, 100, 60, 45);
+  auto f = [](double x, double y) { return 0.5 + 0.3 * std::sin(0.05 * x) * std::cos(0.04 * y); };
+  cv::Mat I(90, 120, CV_32F);
+  for (int y = 0; y < 90; ++y) {
+    for (int x = 0; x < 120; ++x) I.at<float>(y, x) = static_cast<float>(f(x, y));
+  }
+  cv::Mat gx, gy;
+  ImageGradients(I, &gx, &gy);
+  const Eigen::Vector3d v_live(0.1, 0.05, 1.8);
+  const double i_live = 0.4;
+  auto residual = [&](const SE3& T) {
+    const Eigen::Vector3d p = T * v_live;
+    return f(cam.fx() * p.x() / p.z() + cam.cx(), cam.fy() * p.y() / p.z() + cam.cy()) - i_live;
+  };
+  double r = 0.0;
+  Vec6 J;
+  ASSERT_TRUE(PhotometricResidual(kT, v_live, i_live, I, gx, gy, cam, &r, &J));
+  EXPECT_NEAR(r, residual(kT), 1e-3);
+  const double eps = 1e-6;
+  for (int k = 0; k < 6; ++k) {
+    Vec6 d = Vec6::Zero();
+    d[k] = eps;
+    const double numeric = (residual(SE3::Exp(d) * kT) - residual(SE3::Exp(-d) * kT)) / (2 * eps);
+    EXPECT_NEAR(J[k], numeric, 0.01 * std::abs(numeric) + 1e-4) << k;
+  }
+  // Outside the image: no residual.
+  EXPECT_FALSE(PhotometricResidual(SE3(), Eigen::Vector3d(10, 0, 1), 0.4, I, gx, gy, cam, &r,
+                                   &J));
+}
+
+TEST(Tracker, OptionsCheck) {
+  TrackerOptions o;
+  EXPECT_NO_THROW(o.Check());
+  o.iterations = {0, 5, 4};
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+  o = {};
+  o.icp_max_angle_deg = 95;
+  EXPECT_THROW(FrameToModelTracker{o}, std::invalid_argument);
+}
+
+class TrackerScene : public ::testing::Test {
+ protected:
+  // Builds a model of the room from frames at T0 and renders its prediction at T0.
+  void SetUp() override {
+    cv::Mat depth, bgr;
+    for (int k = 0; k < 3; ++k) {
+      room_.Render(cam_, T0_, &depth, &bgr);
+      const InputFrame f = Preprocess(bgr, depth, cam_, {});
+      Fuse(map_, f, Predict(map_, cam_, T0_, k, {}), cam_, T0_, k, {});
+    }
+    model_ = Predict(map_, cam_, T0_, 3, {});
+  }
+  testing::BoxRoom room_;
+  geometry::PinholeCamera cam_{320, 240, 250, 250, 159.5, 119.5};
+  SE3 T0_{SO3::Exp(Vec3(0.1, 0.3, 0.05)), Vec3(0.3, -0.2, 0.1)};
+  SurfelMap map_;
+  ModelPrediction model_;
+};
+
+TEST_F(TrackerScene, RecoversAKnownSmallMotion) {
+  const SE3 motion(SO3::Exp(Vec3(0.01, -0.015, 0.008)), Vec3(0.02, -0.01, 0.03));
+  const SE3 T1 = T0_ * motion;
+  cv::Mat depth, bgr;
+  room_.Render(cam_, T1, &depth, &bgr);
+  const InputFrame f = Preprocess(bgr, depth, cam_, {});
+  const FrameToModelTracker tracker;
+  const TrackingResult res = tracker.Track(f, model_, T0_, T0_, cam_);
+  ASSERT_TRUE(res.ok) << res.failure;
+  const SE3 err = T1.Inverse() * res.T_world_cam;
+  EXPECT_LT(err.Translation().norm(), 1e-3);
+  EXPECT_LT(err.Rotation().AngleRad() * 180 / M_PI, 0.05);
+  EXPECT_GT(res.icp_inliers, 320 * 240 / 2);
+  EXPECT_LT(res.icp_rms, 0.005);
+  std::printf("tracking error: %.4f mm, %.5f deg; icp rms %.5f m, %d icp / %d rgb rows\n",
+              1e3 * err.Translation().norm(), err.Rotation().AngleRad() * 180 / M_PI,
+              res.icp_rms, res.icp_inliers, res.rgb_inliers);
+}
+
+TEST_F(TrackerScene, RotationPrealignmentAlsoConverges) {
+  const SE3 motion(SO3::Exp(Vec3(0.0, 0.03, 0.0)), Vec3(0.005, 0, 0.0));
+  const SE3 T1 = T0_ * motion;
+  cv::Mat depth, bgr;
+  room_.Render(cam_, T1, &depth, &bgr);
+  TrackerOptions o;
+  o.rotation_prealign = true;
+  const TrackingResult res =
+      FrameToModelTracker(o).Track(Preprocess(bgr, depth, cam_, {}), model_, T0_, T0_, cam_);
+  ASSERT_TRUE(res.ok) << res.failure;
+  const SE3 err = T1.Inverse() * res.T_world_cam;
+  EXPECT_LT(err.Translation().norm(), 1e-3);
+  EXPECT_LT(err.Rotation().AngleRad() * 180 / M_PI, 0.05);
+}
+
+TEST_F(TrackerScene, InvalidDepthIsReportedAsFailure) {
+  cv::Mat depth, bgr;
+  room_.Render(cam_, T0_, &depth, &bgr);
+  const FrameToModelTracker tracker;
+  cv::Mat nan_depth(depth.size(), CV_32F, cv::Scalar(std::numeric_limits<float>::quiet_NaN()));
+  TrackingResult res = tracker.Track(Preprocess(bgr, nan_depth, cam_, {}), model_, T0_, T0_, cam_);
+  EXPECT_FALSE(res.ok);
+  EXPECT_NE(res.failure.find("valid depth"), std::string::npos) << res.failure;
+  EXPECT_TRUE(res.T_world_cam.Matrix().isApprox(T0_.Matrix()));
+  // A depth map far from the model (a wall 0.5 m away everywhere) does not pass either.
+  cv::Mat wrong(depth.size(), CV_32F, cv::Scalar(0.5f));
+  res = tracker.Track(Preprocess(bgr, wrong, cam_, {}), model_, T0_, T0_, cam_);
+  EXPECT_FALSE(res.ok);
+}
+
+}  // namespace
+}  // namespace hsdslam::dense

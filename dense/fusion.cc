@@ -1,0 +1,297 @@
+#include "dense/fusion.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+#include <string>
+
+#include <opencv2/imgproc.hpp>
+#include <tbb/parallel_for.h>
+
+namespace hsdslam::dense {
+namespace {
+
+constexpr float kNaN = std::numeric_limits<float>::quiet_NaN();
+
+Eigen::Vector3f ToEigen(const cv::Vec3f& v) { return {v[0], v[1], v[2]}; }
+
+struct Merge {
+  SurfelHandle handle;
+  int u, v;
+};
+
+struct RowResult {
+  std::vector<Merge> merges;
+  std::vector<Surfel> added;
+  std::vector<SurfelHandle> free_space;
+};
+
+}  // namespace
+
+void PreprocessOptions::Check() const {
+  if (!(min_depth > 0.0f) || !(max_depth > min_depth) || !std::isfinite(max_depth)) {
+    throw std::invalid_argument("PreprocessOptions: need 0 < min_depth < max_depth (finite), got " +
+                                std::to_string(min_depth) + ".." + std::to_string(max_depth));
+  }
+  if (bilateral_radius < 0 || bilateral_radius > 10) {
+    throw std::invalid_argument("PreprocessOptions: bilateral_radius must be in 0..10");
+  }
+  if (!(bilateral_sigma_space_px > 0.0f) || !(bilateral_sigma_range_m > 0.0f)) {
+    throw std::invalid_argument("PreprocessOptions: bilateral sigmas must be positive");
+  }
+}
+
+void FusionOptions::Check() const {
+  if (!(association_dist_m > 0.0f) || association_dist_rel < 0.0f) {
+    throw std::invalid_argument("FusionOptions: association_dist_m > 0 and _rel >= 0 required");
+  }
+  if (!(association_angle_rad > 0.0f) || association_angle_rad > 3.1416f) {
+    throw std::invalid_argument("FusionOptions: association_angle_rad must be in (0, pi]");
+  }
+  if (!(confidence_sigma > 0.0f) || radial_normaliser_px < 0.0f) {
+    throw std::invalid_argument("FusionOptions: confidence_sigma > 0, radial_normaliser_px >= 0");
+  }
+  if (new_surfel_stride < 1 || new_surfel_stride > 8) {
+    throw std::invalid_argument("FusionOptions: new_surfel_stride must be in 1..8");
+  }
+  if (unstable_timeout < 1) {
+    throw std::invalid_argument("FusionOptions: unstable_timeout must be >= 1 frame");
+  }
+  if (!(free_space_margin_m > 0.0f) || free_space_margin_rel < 0.0f) {
+    throw std::invalid_argument("FusionOptions: free_space_margin_m > 0 and _rel >= 0 required");
+  }
+}
+
+void ComputeVertexNormalMaps(const cv::Mat& depth, const geometry::PinholeCamera& camera,
+                             cv::Mat* vertex, cv::Mat* normal) {
+  const int W = depth.cols, H = depth.rows;
+  const float fx = static_cast<float>(camera.fx()), fy = static_cast<float>(camera.fy());
+  const float cx = static_cast<float>(camera.cx()), cy = static_cast<float>(camera.cy());
+  vertex->create(H, W, CV_32FC3);
+  normal->create(H, W, CV_32FC3);
+  tbb::parallel_for(0, H, [&](int v) {
+    const float* d = depth.ptr<float>(v);
+    cv::Vec3f* out = vertex->ptr<cv::Vec3f>(v);
+    for (int u = 0; u < W; ++u) {
+      const float z = d[u];
+      out[u] = z > 0.0f ? cv::Vec3f((u - cx) * z / fx, (v - cy) * z / fy, z)
+                        : cv::Vec3f(kNaN, kNaN, kNaN);
+    }
+  });
+  tbb::parallel_for(0, H, [&](int v) {
+    cv::Vec3f* out = normal->ptr<cv::Vec3f>(v);
+    for (int u = 0; u < W; ++u) {
+      out[u] = cv::Vec3f(kNaN, kNaN, kNaN);
+      if (u == 0 || v == 0 || u == W - 1 || v == H - 1) continue;
+      const cv::Vec3f& c = vertex->at<cv::Vec3f>(v, u);
+      const cv::Vec3f& l = vertex->at<cv::Vec3f>(v, u - 1);
+      const cv::Vec3f& r = vertex->at<cv::Vec3f>(v, u + 1);
+      const cv::Vec3f& t = vertex->at<cv::Vec3f>(v - 1, u);
+      const cv::Vec3f& b = vertex->at<cv::Vec3f>(v + 1, u);
+      if (std::isnan(c[2]) || std::isnan(l[2]) || std::isnan(r[2]) || std::isnan(t[2]) ||
+          std::isnan(b[2])) {
+        continue;
+      }
+      Eigen::Vector3f n = (ToEigen(r) - ToEigen(l)).cross(ToEigen(b) - ToEigen(t));
+      const float len = n.norm();
+      if (!(len > 0.0f)) continue;
+      n /= len;
+      if (n.dot(ToEigen(c)) > 0.0f) n = -n;  // face the camera
+      out[u] = cv::Vec3f(n.x(), n.y(), n.z());
+    }
+  });
+}
+
+InputFrame Preprocess(const cv::Mat& image, const cv::Mat& depth,
+                      const geometry::PinholeCamera& camera, const PreprocessOptions& options) {
+  options.Check();
+  const int W = camera.width(), H = camera.height();
+  if (depth.empty() || depth.type() != CV_32FC1 || depth.cols != W || depth.rows != H) {
+    throw std::invalid_argument("dense::Preprocess: depth must be CV_32FC1 " + std::to_string(W) +
+                                "x" + std::to_string(H));
+  }
+  if (image.empty() || image.cols != W || image.rows != H ||
+      (image.type() != CV_8UC3 && image.type() != CV_8UC1)) {
+    throw std::invalid_argument("dense::Preprocess: image must be CV_8UC3 or CV_8UC1 " +
+                                std::to_string(W) + "x" + std::to_string(H));
+  }
+  InputFrame f;
+  f.depth = depth.clone();
+  for (int v = 0; v < H; ++v) {
+    float* d = f.depth.ptr<float>(v);
+    for (int u = 0; u < W; ++u) {
+      if (!std::isfinite(d[u]) || d[u] < options.min_depth || d[u] > options.max_depth) d[u] = 0;
+    }
+  }
+  if (options.bilateral_radius > 0) {
+    cv::bilateralFilter(f.depth, f.depth_filtered, 2 * options.bilateral_radius + 1,
+                        options.bilateral_sigma_range_m, options.bilateral_sigma_space_px);
+    f.depth_filtered.setTo(0, f.depth == 0);  // holes stay holes
+  } else {
+    f.depth_filtered = f.depth.clone();
+  }
+  cv::Mat unused_normal;
+  ComputeVertexNormalMaps(f.depth, camera, &f.vertex, &unused_normal);
+  ComputeVertexNormalMaps(f.depth_filtered, camera, &f.vertex_filtered, &f.normal);
+  if (image.type() == CV_8UC3) {
+    f.color = image;
+    cv::Mat gray;
+    cv::cvtColor(image, gray, cv::COLOR_BGR2GRAY);
+    gray.convertTo(f.intensity, CV_32F, 1.0 / 255.0);
+  } else {
+    cv::cvtColor(image, f.color, cv::COLOR_GRAY2BGR);
+    image.convertTo(f.intensity, CV_32F, 1.0 / 255.0);
+  }
+  for (int v = 0; v < H; ++v) {
+    const cv::Vec3f* n = f.normal.ptr<cv::Vec3f>(v);
+    for (int u = 0; u < W; ++u) f.valid_pixels += !std::isnan(n[u][2]);
+  }
+  return f;
+}
+
+float SurfelRadius(float depth, float normal_z, float focal) {
+  const float base = std::sqrt(2.0f) * depth / focal;
+  const float nz = std::abs(normal_z);
+  return nz > 0.5f ? base / nz : 2.0f * base;
+}
+
+float MeasurementConfidence(float u, float v, const geometry::PinholeCamera& camera,
+                            const FusionOptions& options) {
+  const float norm = options.radial_normaliser_px > 0.0f
+                         ? options.radial_normaliser_px
+                         : 0.5f * std::hypot(static_cast<float>(camera.width()),
+                                             static_cast<float>(camera.height()));
+  const float gamma =
+      std::hypot(u - static_cast<float>(camera.cx()), v - static_cast<float>(camera.cy())) / norm;
+  return std::exp(-gamma * gamma / (2.0f * options.confidence_sigma * options.confidence_sigma));
+}
+
+FusionStats Fuse(SurfelMap& map, const InputFrame& frame, const ModelPrediction& index_map,
+                 const geometry::PinholeCamera& camera, const geometry::SE3& T_world_cam, int now,
+                 const FusionOptions& options) {
+  options.Check();
+  const int W = camera.width(), H = camera.height();
+  if (index_map.width != W || index_map.height != H || frame.depth.cols != W ||
+      frame.depth.rows != H) {
+    throw std::invalid_argument("dense::Fuse: frame, index map and camera sizes differ");
+  }
+  const Eigen::Matrix3f R_wc = T_world_cam.RotationMatrix().cast<float>();
+  const Eigen::Vector3f t_wc = T_world_cam.Translation().cast<float>();
+  const Eigen::Matrix3f R_cw = R_wc.transpose();
+  const Eigen::Vector3f t_cw = -(R_cw * t_wc);
+  const float fx = static_cast<float>(camera.fx()), fy = static_cast<float>(camera.fy());
+  const float cx = static_cast<float>(camera.cx()), cy = static_cast<float>(camera.cy());
+  const float focal = 0.5f * (fx + fy);
+  const float cos_gate = std::cos(options.association_angle_rad);
+  const int stride = options.new_surfel_stride;
+  const int phase = now % stride;
+
+  // Phase A (read-only, parallel over rows): decide merges, new surfels and free-space victims.
+  std::vector<RowResult> rows(H);
+  tbb::parallel_for(0, H, [&](int v) {
+    RowResult& rr = rows[v];
+    const float ray_y = (v - cy) / fy;
+    for (int u = 0; u < W; ++u) {
+      const cv::Vec3f& nm = frame.normal.at<cv::Vec3f>(v, u);
+      const float d = frame.depth.at<float>(v, u);
+      const bool measured = d > 0.0f && !std::isnan(nm[2]);
+      const float ray_x = (u - cx) / fx;
+      const float ray_len = std::sqrt(1.0f + ray_x * ray_x + ray_y * ray_y);
+      const float gate = std::max(options.association_dist_m, options.association_dist_rel * d);
+      const SurfelHandle h = index_map.IndexAt(u, v);
+      if (h != kNoSurfel && measured) {
+        // A surfel merges with the one pixel its centre projects into (half-open cells: never
+        // two pixels, so the parallel merge below touches each surfel once).
+        const Surfel& s = map.Get(h);
+        const Eigen::Vector3f p = R_cw * s.position + t_cw;
+        const float xc = fx * p.x() / p.z() + cx, yc = fy * p.y() / p.z() + cy;
+        const float fu = static_cast<float>(u), fv = static_cast<float>(v);
+        if (p.z() > 0.0f && xc >= fu - 0.5f && xc < fu + 0.5f && yc >= fv - 0.5f &&
+            yc < fv + 0.5f && std::abs(p.z() - d) * ray_len < gate &&
+            (R_cw * s.normal).dot(ToEigen(nm)) > cos_gate) {
+          rr.merges.push_back({h, u, v});
+        }
+      }
+      if (!measured || u % stride != phase || v % stride != phase) continue;
+      bool add = true;
+      if (h != kNoSurfel) {
+        const float z_model = index_map.vertex.at<cv::Vec3f>(v, u)[2];
+        const float diff = d - z_model;
+        if (std::abs(diff) * ray_len < gate) {
+          add = false;  // the surface is already modelled here
+        } else if (diff > std::max(options.free_space_margin_m,
+                                   options.free_space_margin_rel * d) &&
+                   !map.IsStable(map.Get(h))) {
+          rr.free_space.push_back(h);  // seen through: the surfel lies in free space
+        }
+      }
+      if (!add) continue;
+      Surfel s;
+      s.position = R_wc * ToEigen(frame.vertex.at<cv::Vec3f>(v, u)) + t_wc;
+      s.normal = (R_wc * ToEigen(nm)).normalized();
+      s.radius = SurfelRadius(frame.depth_filtered.at<float>(v, u), nm[2], focal);
+      s.confidence = MeasurementConfidence(static_cast<float>(u), static_cast<float>(v), camera,
+                                           options);
+      const cv::Vec3b& bgr = frame.color.at<cv::Vec3b>(v, u);
+      s.color = {bgr[2], bgr[1], bgr[0]};
+      s.t = s.t0 = now;
+      rr.added.push_back(s);
+    }
+  });
+
+  // Phase B: apply merges (distinct surfels, so parallel is race-free), then index upkeep.
+  std::vector<Merge> merges;
+  for (const RowResult& rr : rows) merges.insert(merges.end(), rr.merges.begin(), rr.merges.end());
+  tbb::parallel_for(size_t{0}, merges.size(), [&](size_t i) {
+    const Merge& m = merges[i];
+    Surfel& s = map.Mutable(m.handle);
+    const cv::Vec3f& nm = frame.normal.at<cv::Vec3f>(m.v, m.u);
+    const float alpha = MeasurementConfidence(static_cast<float>(m.u), static_cast<float>(m.v),
+                                              camera, options);
+    const float r_new = SurfelRadius(frame.depth_filtered.at<float>(m.v, m.u), nm[2], focal);
+    if (r_new < 1.5f * s.radius) {
+      const float c = s.confidence, wsum = c + alpha;
+      const Eigen::Vector3f p_new = R_wc * ToEigen(frame.vertex.at<cv::Vec3f>(m.v, m.u)) + t_wc;
+      const Eigen::Vector3f n_new = R_wc * ToEigen(nm);
+      s.position = (c * s.position + alpha * p_new) / wsum;
+      const Eigen::Vector3f n = c * s.normal + alpha * n_new;
+      if (n.norm() > 1e-6f) s.normal = n.normalized();
+      s.radius = (c * s.radius + alpha * r_new) / wsum;
+      const cv::Vec3b& bgr = frame.color.at<cv::Vec3b>(m.v, m.u);
+      for (int k = 0; k < 3; ++k) {
+        s.color[k] = static_cast<uint8_t>(
+            std::clamp((c * s.color[k] + alpha * bgr[2 - k]) / wsum + 0.5f, 0.0f, 255.0f));
+      }
+    }
+    s.confidence += alpha;
+    s.t = now;
+  });
+  for (const Merge& m : merges) map.NoteUpdated(m.handle);
+
+  FusionStats stats;
+  stats.merged = merges.size();
+  std::vector<SurfelHandle> free_space;
+  for (const RowResult& rr : rows) {
+    free_space.insert(free_space.end(), rr.free_space.begin(), rr.free_space.end());
+  }
+  std::sort(free_space.begin(), free_space.end());
+  free_space.erase(std::unique(free_space.begin(), free_space.end()), free_space.end());
+  // Merged surfels were confirmed this frame; a single see-through pixel must not remove them.
+  std::vector<SurfelHandle> merged_handles;
+  for (const Merge& m : merges) merged_handles.push_back(m.handle);
+  std::sort(merged_handles.begin(), merged_handles.end());
+  std::vector<SurfelHandle> victims;
+  std::set_difference(free_space.begin(), free_space.end(), merged_handles.begin(),
+                      merged_handles.end(), std::back_inserter(victims));
+  stats.removed_free_space = victims.size();
+  map.Remove(std::move(victims));
+  for (const RowResult& rr : rows) {
+    for (const Surfel& s : rr.added) map.Add(s);
+    stats.added += rr.added.size();
+  }
+  stats.removed_timeout = map.RemoveTimedOutUnstable(now, options.unstable_timeout);
+  return stats;
+}
+
+}  // namespace hsdslam::dense

@@ -1,0 +1,85 @@
+// Input preprocessing (depth range cut, bilateral filter, vertex/normal maps) and the fusion of
+// one RGB-D frame into the surfel map (ElasticFusion-style, see ALGORITHMS.md section 6).
+#pragma once
+
+#include <opencv2/core.hpp>
+
+#include "dense/prediction.h"
+#include "dense/surfel_map.h"
+#include "geometry/pinhole_camera.h"
+#include "geometry/se3.h"
+
+namespace hsdslam::dense {
+
+struct PreprocessOptions {
+  // Depth outside [min_depth, max_depth] is dropped. The default suits predicted outdoor depth
+  // (KITTI-like, up to 80 m); ElasticFusion's indoor default is 3 m.
+  float min_depth = 0.3f;
+  float max_depth = 80.0f;
+  // Bilateral filter of the copy used for normals and radii (EF: 13x13, 4.5 px, 30 mm).
+  int bilateral_radius = 3;
+  float bilateral_sigma_space_px = 4.5f;
+  float bilateral_sigma_range_m = 0.03f;
+  void Check() const;
+};
+
+// One preprocessed frame; all maps are in its own camera frame. Invalid: depth 0, NaN vectors.
+struct InputFrame {
+  cv::Mat depth;           // CV_32F metres, raw after the range cut (positions come from it)
+  cv::Mat depth_filtered;  // CV_32F metres, bilateral-filtered (normals and radii)
+  cv::Mat vertex;          // CV_32FC3 from the raw depth
+  cv::Mat vertex_filtered;  // CV_32FC3 from the filtered depth (tracking)
+  cv::Mat normal;          // CV_32FC3 from the filtered depth, facing the camera
+  cv::Mat intensity;       // CV_32F in [0, 1]
+  cv::Mat color;           // CV_8UC3 BGR
+  size_t valid_pixels = 0;  // pixels with a vertex and a normal
+};
+
+// `image` is CV_8UC3 BGR or CV_8UC1 grey; `depth` CV_32F metres (0 / NaN / inf = invalid), same
+// size as the camera. Throws std::invalid_argument on mismatched sizes or types.
+InputFrame Preprocess(const cv::Mat& image, const cv::Mat& depth,
+                      const geometry::PinholeCamera& camera, const PreprocessOptions& options);
+
+// Vertex and normal maps of a depth map (central differences, normals facing the camera).
+void ComputeVertexNormalMaps(const cv::Mat& depth, const geometry::PinholeCamera& camera,
+                             cv::Mat* vertex, cv::Mat* normal);
+
+struct FusionOptions {
+  // Association gate |z_model - z| along the ray: max(abs, rel * z) (outdoor depth is coarse).
+  float association_dist_m = 0.05f;
+  float association_dist_rel = 0.02f;
+  float association_angle_rad = 0.5f;
+  // Gaussian radial confidence weight exp(-gamma^2 / (2 sigma^2)), gamma = pixel distance from
+  // the principal point / normaliser; normaliser <= 0 means half the image diagonal (EF: 400 px
+  // at 640x480).
+  float confidence_sigma = 0.6f;
+  float radial_normaliser_px = 0.0f;
+  // New surfels only on every stride-th pixel in x and y, the phase alternating per frame (EF: 2).
+  int new_surfel_stride = 2;
+  int unstable_timeout = 20;
+  // Free space: a measurement this far behind an unstable surfel removes that surfel.
+  float free_space_margin_m = 0.05f;
+  float free_space_margin_rel = 0.02f;
+  void Check() const;
+};
+
+struct FusionStats {
+  size_t merged = 0;
+  size_t added = 0;
+  size_t removed_timeout = 0;
+  size_t removed_free_space = 0;
+};
+
+// Surfel radius (EF): sqrt(2) d / f / |n_z|, capped at twice the fronto-parallel value.
+float SurfelRadius(float depth, float normal_z, float focal);
+// Gaussian radial confidence of a measurement at pixel (u, v).
+float MeasurementConfidence(float u, float v, const geometry::PinholeCamera& camera,
+                            const FusionOptions& options);
+
+// Fuses `frame` taken at T_world_cam (frame number `now`) into `map`. `index_map` must be the
+// prediction of all active surfels (any confidence) from that same pose, made before this call.
+FusionStats Fuse(SurfelMap& map, const InputFrame& frame, const ModelPrediction& index_map,
+                 const geometry::PinholeCamera& camera, const geometry::SE3& T_world_cam, int now,
+                 const FusionOptions& options);
+
+}  // namespace hsdslam::dense

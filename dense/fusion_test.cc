@@ -1,0 +1,103 @@
+#include "dense/fusion.h"
+
+#include <cmath>
+#include <cstdio>
+#include <limits>
+
+#include <gtest/gtest.h>
+
+#include "dense/test_scene.h"
+
+namespace hsdslam::dense {
+namespace {
+
+TEST(Fusion, RadiusAndConfidenceFormulas) {
+  EXPECT_FLOAT_EQ(SurfelRadius(2.0f, -1.0f, 500.0f), std::sqrt(2.0f) * 2.0f / 500.0f);
+  EXPECT_FLOAT_EQ(SurfelRadius(2.0f, 0.8f, 500.0f), std::sqrt(2.0f) * 2.0f / 500.0f / 0.8f);
+  EXPECT_FLOAT_EQ(SurfelRadius(2.0f, 0.1f, 500.0f), 2.0f * std::sqrt(2.0f) * 2.0f / 500.0f);
+  const geometry::PinholeCamera cam(640, 480, 500, 500, 320, 240);
+  FusionOptions o;
+  EXPECT_FLOAT_EQ(MeasurementConfidence(320, 240, cam, o), 1.0f);
+  // The default normaliser is the half diagonal: 400 px at 640x480.
+  EXPECT_NEAR(MeasurementConfidence(0, 0, cam, o), std::exp(-1.0 / (2 * 0.36)), 1e-6);
+  o.radial_normaliser_px = 200;
+  EXPECT_NEAR(MeasurementConfidence(320 + 200, 240, cam, o), std::exp(-1.0 / (2 * 0.36)), 1e-6);
+}
+
+TEST(Fusion, PreprocessCutsInvalidDepthAndChecksSizes) {
+  const geometry::PinholeCamera cam(8, 6, 10, 10, 4, 3);
+  cv::Mat depth(6, 8, CV_32F, cv::Scalar(2.0f));
+  depth.at<float>(1, 1) = std::numeric_limits<float>::quiet_NaN();
+  depth.at<float>(1, 2) = std::numeric_limits<float>::infinity();
+  depth.at<float>(1, 3) = 0.1f;   // below min_depth
+  depth.at<float>(1, 4) = 100.f;  // beyond max_depth
+  const cv::Mat gray(6, 8, CV_8U, cv::Scalar(128));
+  const InputFrame f = Preprocess(gray, depth, cam, {});
+  for (int u = 1; u <= 4; ++u) EXPECT_EQ(f.depth.at<float>(1, u), 0.0f) << u;
+  EXPECT_TRUE(std::isnan(f.vertex.at<cv::Vec3f>(1, 1)[2]));
+  EXPECT_FLOAT_EQ(f.depth.at<float>(3, 3), 2.0f);
+  // The interior of a flat wall gets a normal facing the camera.
+  EXPECT_NEAR(f.normal.at<cv::Vec3f>(4, 5)[2], -1.0f, 1e-5);
+  EXPECT_NEAR(f.intensity.at<float>(0, 0), 128.0f / 255.0f, 1e-6);
+  EXPECT_THROW(Preprocess(gray, cv::Mat(5, 8, CV_32F, cv::Scalar(1.0f)), cam, {}),
+               std::invalid_argument);
+  EXPECT_THROW(Preprocess(gray, cv::Mat(6, 8, CV_16U, cv::Scalar(1)), cam, {}),
+               std::invalid_argument);
+  PreprocessOptions bad;
+  bad.max_depth = 0.1f;
+  EXPECT_THROW(Preprocess(gray, depth, cam, bad), std::invalid_argument);
+}
+
+// Fusing exact depth from known poses must reproduce the walls: a large room (surfaces at about
+// 10 m) seen from five poses.
+TEST(Fusion, ExactDepthFromKnownPosesReproducesTheSurface) {
+  testing::BoxRoom room;
+  room.half = {10.0, 4.0, 12.0};
+  const geometry::PinholeCamera cam(160, 120, 120, 120, 79.5, 59.5);
+  SurfelMap map;
+  PreprocessOptions pre;
+  FusionOptions fo;
+  size_t added_first = 0;
+  for (int k = 0; k < 5; ++k) {
+    const geometry::SE3 T_world_cam(geometry::SO3::Exp(geometry::Vec3(0.02 * k, 0.1 * k, 0)),
+                                    geometry::Vec3(0.2 * k, 0.05 * k, 0.3 * k));
+    cv::Mat depth, bgr;
+    room.Render(cam, T_world_cam, &depth, &bgr);
+    const InputFrame f = Preprocess(bgr, depth, cam, pre);
+    const ModelPrediction index = Predict(map, cam, T_world_cam, k, {});
+    const FusionStats st = Fuse(map, f, index, cam, T_world_cam, k, fo);
+    if (k == 0) added_first = st.added;
+    if (k > 0) {
+      EXPECT_GT(st.merged, 0u) << k;
+    }
+  }
+  EXPECT_GT(added_first, 160u * 120u / 5);  // every other pixel in x and y, less the borders
+  double sum = 0.0;
+  size_t n = 0;
+  map.ForEach([&](const Surfel& s) {
+    sum += room.Distance(s.position.cast<double>());
+    ++n;
+  });
+  ASSERT_GT(n, 0u);
+  EXPECT_LT(sum / n, 0.02);
+  std::printf("fused %zu surfels, mean distance to the walls %.5f m\n", n, sum / n);
+}
+
+TEST(Fusion, RefusingTheSameFrameMergesInsteadOfAdding) {
+  testing::BoxRoom room;
+  const geometry::PinholeCamera cam(80, 60, 60, 60, 39.5, 29.5);
+  cv::Mat depth, bgr;
+  room.Render(cam, {}, &depth, &bgr);
+  FusionOptions fo;
+  fo.new_surfel_stride = 1;
+  SurfelMap map;
+  const InputFrame f = Preprocess(bgr, depth, cam, {});
+  Fuse(map, f, Predict(map, cam, {}, 0, {}), cam, {}, 0, fo);
+  const size_t first = map.size();
+  const FusionStats st = Fuse(map, f, Predict(map, cam, {}, 1, {}), cam, {}, 1, fo);
+  EXPECT_LT(st.added, first / 20);
+  EXPECT_GT(st.merged, first / 2);
+}
+
+}  // namespace
+}  // namespace hsdslam::dense
