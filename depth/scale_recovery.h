@@ -110,7 +110,9 @@ struct ScaleRecoveryOptions {
   int window = 1;                // 1 = per-frame scale
   double camera_height = 0.0;    // metres; needed by kGround
   double max_depth = 80.0;       // reference depths beyond are not used (LiDAR/sparse)
-  LidarFit lidar_fit = LidarFit::kLeastSquares;
+  // Relative by default: on the KITTI raw frames it beats median scaling where the plain
+  // formula (the paper's l2 fit, which far returns dominate) does not; see docs/BENCHMARKS.md.
+  LidarFit lidar_fit = LidarFit::kRelative;
   GroundPlaneOptions ground;
   void Check() const;
 };

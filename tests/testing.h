@@ -9,6 +9,14 @@
 
 namespace hsdslam::testing {
 
+// Sanitizer builds run several times slower; heavy system tests shrink their workload there while
+// the Release run keeps the full check.
+#if defined(__SANITIZE_ADDRESS__)
+inline constexpr bool kSanitizerBuild = true;
+#else
+inline constexpr bool kSanitizerBuild = false;
+#endif
+
 // The folder with data/ and models/. HSDSLAM_SHARED overrides the build-time default (../shared).
 inline std::filesystem::path SharedDir() {
   if (const char* env = std::getenv("HSDSLAM_SHARED"); env != nullptr && *env != '\0') {

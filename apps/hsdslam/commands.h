@@ -12,7 +12,12 @@ namespace hsdslam::app {
 void AddInfoCommand(CLI::App& app);
 void AddEvalCommand(CLI::App& app);
 void AddEvalDepthCommand(CLI::App& app);
+void AddEvalSurfaceCommand(CLI::App& app);
 void AddSynthCommand(CLI::App& app);
+void AddVocabCommand(CLI::App& app);
+void AddDepthCommand(CLI::App& app);
+void AddDenseCommand(CLI::App& app);
+void AddSparseCommand(CLI::App& app);
 
 // Runs a command body: an exception becomes one "error: ..." line on stderr and exit status 1
 // (thrown on as CLI::RuntimeError so that main returns it); a non-zero return is passed on too.

@@ -22,7 +22,7 @@ struct DepthCliOptions {
   std::string scale;  // empty: ground for the network when the camera height is known, else none
   int scale_window = 1;
   std::string scale_reference;
-  std::string lidar_fit = "ls";
+  std::string lidar_fit = "relative";
   double camera_height = 0.0;  // 0: the sequence's own (KITTI 1.65 m)
   std::string ground_normal = "fit";
   std::vector<int> input_size = {192, 640};

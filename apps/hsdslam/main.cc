@@ -37,7 +37,12 @@ int main(int argc, char** argv) {
   hsdslam::app::AddInfoCommand(app);
   hsdslam::app::AddEvalCommand(app);
   hsdslam::app::AddEvalDepthCommand(app);
+  hsdslam::app::AddEvalSurfaceCommand(app);
   hsdslam::app::AddSynthCommand(app);
+  hsdslam::app::AddVocabCommand(app);
+  hsdslam::app::AddDepthCommand(app);
+  hsdslam::app::AddSparseCommand(app);
+  hsdslam::app::AddDenseCommand(app);
 
   try {
     app.parse(argc, argv);

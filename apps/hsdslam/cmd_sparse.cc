@@ -1,0 +1,260 @@
+// `hsdslam sparse SEQUENCE --out DIR [--depth SOURCE] [--frames N] [--vocab FILE]`: sparse
+// ORB-SLAM3-style RGB-D tracking and local mapping alone, with trajectories, keyframes, map points,
+// per-frame timing and a summary.
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
+
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <string>
+
+#include "apps/hsdslam/commands.h"
+#include "apps/hsdslam/depth_cli.h"
+#include "apps/hsdslam/progress.h"
+#include "eval/trajectory_metrics.h"
+#include "io/error.h"
+#include "io/ply.h"
+#include "io/sequence.h"
+#include "io/trajectory.h"
+#include "sparse/sparse_slam.h"
+
+namespace hsdslam::app {
+
+namespace {
+
+struct SparseArgs {
+  std::string sequence;
+  std::string out;
+  size_t frames = 0;  // 0 = all
+  size_t first = 0;
+  std::string vocab;
+  size_t vocab_frames = 20;
+  int features = 0;  // 0: 1000 below 1000 px width, else 2000
+  double th_depth = 40.0;
+  double baseline = 0.0;  // 0: the sequence's own, else the virtual bf = 40
+  bool deterministic = false;
+  DepthCliOptions depth;
+};
+
+double MsSince(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+}
+
+int RunSparse(const SparseArgs& args) {
+  const auto t_start = std::chrono::steady_clock::now();
+  const std::unique_ptr<io::Sequence> seq = io::OpenSequence(args.sequence);
+  if (seq->NumFrames() == 0) throw io::IoError(seq->Root(), "the sequence has no frames");
+  if (args.first >= seq->NumFrames()) {
+    throw std::invalid_argument(
+        fmt::format("--first {} is past the last frame ({})", args.first, seq->NumFrames() - 1));
+  }
+  const size_t end =
+      args.frames == 0 ? seq->NumFrames() : std::min(seq->NumFrames(), args.first + args.frames);
+  const std::unique_ptr<depth::DepthSource> depth_source = MakeDepthSourceFromCli(args.depth, *seq);
+  const std::filesystem::path out = args.out;
+  std::filesystem::create_directories(out);
+
+  sparse::SparseSlamOptions options;
+  const geometry::PinholeCamera camera = seq->Camera();
+  options.orb.num_features =
+      args.features > 0 ? args.features : (camera.width() > 1000 ? 2000 : 1000);
+  options.th_depth = args.th_depth;
+  options.tracking.fps = seq->RateHz() > 0 ? seq->RateHz() : 30.0;
+  options.deterministic = args.deterministic;
+  options.Check();
+
+  // The vocabulary: the user's file, or trained on the first frames of this run.
+  const auto t_vocab = std::chrono::steady_clock::now();
+  std::shared_ptr<const sparse::Vocabulary> vocabulary;
+  std::string vocab_origin;
+  if (!args.vocab.empty()) {
+    vocabulary = std::make_shared<sparse::Vocabulary>(sparse::Vocabulary::Load(args.vocab));
+    vocab_origin = args.vocab;
+  } else {
+    const size_t n = std::min(args.vocab_frames, end - args.first);
+    std::vector<cv::Mat> grays;
+    for (size_t i = args.first; i < args.first + n; ++i) grays.push_back(seq->LoadFrame(i).gray);
+    const sparse::OrbExtractor extractor(options.orb);
+    vocabulary = std::make_shared<sparse::Vocabulary>(
+        sparse::TrainFromImages(grays, extractor, sparse::VocabularyOptions{}));
+    vocab_origin = fmt::format("trained on frames {}-{}", args.first, args.first + n - 1);
+  }
+  const double vocab_ms = MsSince(t_vocab);
+  spdlog::info("vocabulary: {} words ({}), {:.0f} ms", vocabulary->NumWords(), vocab_origin,
+               vocab_ms);
+
+  sparse::SparseSlam slam(camera, args.baseline > 0 ? args.baseline : seq->Baseline(), vocabulary,
+                          options);
+
+  std::ofstream timing(out / "timing.csv");
+  if (!timing) throw io::IoError(out / "timing.csv", "cannot write");
+  timing << "frame,timestamp,state,method,inliers,features,keyframe,load_ms,"
+            "depth_ms,extract_ms,"
+            "track_ms,local_map_ms,keyframe_ms,mapping_ms,total_ms\n";
+  std::map<std::string, size_t> state_counts;
+  std::map<std::string, size_t> warning_counts;
+  size_t unreadable = 0;
+  double track_total_ms = 0;
+  ProgressBar progress("sparse", end - args.first);
+  for (size_t i = args.first; i < end; ++i) {
+    const auto t0 = std::chrono::steady_clock::now();
+    io::Frame frame;
+    try {
+      frame = seq->LoadFrame(i);
+    } catch (const io::IoError& e) {
+      // One unreadable frame must not end the run: the tracker just never sees it.
+      spdlog::warn("frame {}: {} (skipped)", i, e.what());
+      ++unreadable;
+      progress.Update(i + 1 - args.first);
+      continue;
+    }
+    const double load_ms = MsSince(t0);
+    const auto t1 = std::chrono::steady_clock::now();
+    depth::DepthMap dm = depth_source->ComputeFrame(*seq, frame);
+    if (!dm.valid) dm.depth = cv::Mat();
+    const double depth_ms = MsSince(t1);
+    const sparse::FrameResult r = slam.ProcessFrame(frame.gray, dm.depth, i, frame.timestamp);
+    track_total_ms += r.total_ms;
+    for (const auto& w : r.warnings) {
+      // Repeated problems are reported a few times, then only counted.
+      const std::string kind = w.substr(0, w.find(':'));
+      if (++warning_counts[kind] <= 3) spdlog::warn("frame {}: {}", i, w);
+    }
+    const std::string state = sparse::TrackingStateName(r.state);
+    ++state_counts[state];
+    timing << fmt::format(
+        "{},{:.6f},{},{},{},{},{},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:."
+        "3f},"
+        "{:.3f}\n",
+        i, frame.timestamp, state, r.method.empty() ? "-" : r.method, r.inliers, r.num_features,
+        r.keyframe ? 1 : 0, load_ms, depth_ms, r.extract_ms, r.track_ms, r.local_map_ms,
+        r.keyframe_ms, r.mapping_ms, r.total_ms);
+    progress.Update(i + 1 - args.first);
+  }
+  progress.Finish();
+  slam.Finish();
+
+  // Final trajectory: each frame through its reference keyframe's optimised pose.
+  const auto traj = slam.Trajectory();
+  io::Trajectory est;
+  for (const auto& e : traj) {
+    est.stamps.push_back(e.timestamp);
+    est.poses.push_back(e.T_world_cam);
+  }
+  io::WriteTumTrajectory(out / "trajectory.tum", est);
+  io::WriteKittiTrajectory(out / "trajectory.kitti", est);
+  io::Trajectory kfs;
+  for (const auto& k : slam.KeyFramePoses()) {
+    kfs.stamps.push_back(k.timestamp);
+    kfs.poses.push_back(k.T_world_cam);
+  }
+  io::WriteTumTrajectory(out / "keyframes.tum", kfs);
+  io::PointCloud cloud;
+  for (const auto& p : slam.MapPointPositions()) cloud.points.push_back(p.cast<float>());
+  io::WritePly(out / "map_points.ply", cloud);
+
+  nlohmann::json summary;
+  summary["sequence"] = seq->Root().string();
+  summary["format"] = seq->Format();
+  summary["frames"] = end - args.first;
+  summary["first_frame"] = args.first;
+  summary["frames_with_pose"] = traj.size();
+  summary["frames_unreadable"] = unreadable;
+  summary["depth_source"] = depth_source->Name();
+  summary["deterministic"] = args.deterministic;
+  summary["features"] = options.orb.num_features;
+  summary["vocabulary"] = {
+      {"origin", vocab_origin}, {"words", vocabulary->NumWords()}, {"build_ms", vocab_ms}};
+  summary["states"] = state_counts;
+  summary["warnings"] = warning_counts;
+  summary["keyframes"] = slam.NumKeyFrames();
+  summary["map_points"] = slam.NumMapPoints();
+  const sparse::LocalMappingStats ms = slam.MappingStats();
+  summary["local_mapping"] = {{"keyframes_processed", ms.keyframes_processed},
+                              {"points_triangulated", ms.points_triangulated},
+                              {"points_culled", ms.points_culled},
+                              {"points_fused", ms.points_fused},
+                              {"keyframes_culled", ms.keyframes_culled},
+                              {"local_ba_runs", ms.local_ba_runs},
+                              {"local_ba_aborted", ms.local_ba_aborted}};
+  const size_t processed = end - args.first - unreadable;
+  summary["tracking_fps"] = track_total_ms > 0 ? 1000.0 * processed / track_total_ms : 0.0;
+  summary["wall_s"] = MsSince(t_start) / 1000.0;
+
+  // ATE against the sequence's ground truth, when it has one (SE3 alignment).
+  eval::AssociatedPoses pairs;
+  for (size_t k = 0; k < traj.size(); ++k) {
+    if (auto gt = seq->GroundTruth(traj[k].index)) {
+      pairs.gt.push_back(*gt);
+      pairs.est.push_back(traj[k].T_world_cam);
+      pairs.stamps.push_back(traj[k].timestamp);
+      pairs.gt_index.push_back(traj[k].index);
+      pairs.est_index.push_back(k);
+    }
+  }
+  if (pairs.size() >= 3) {
+    const eval::AteResult ate = eval::ComputeAte(pairs, eval::Alignment::kSE3);
+    summary["ate_se3_rmse_m"] = ate.stats.rmse;
+    summary["ate_pairs"] = ate.stats.count;
+    spdlog::info("ATE (SE3) RMSE {:.4f} m over {} frames", ate.stats.rmse, ate.stats.count);
+  }
+  std::ofstream js(out / "summary.json");
+  if (!js) throw io::IoError(out / "summary.json", "cannot write");
+  js << summary.dump(2) << "\n";
+  spdlog::info(
+      "sparse: {} frames, {} with a pose, {} keyframes, {} map "
+      "points, {:.1f} frames/s",
+      end - args.first, traj.size(), slam.NumKeyFrames(), slam.NumMapPoints(),
+      summary["tracking_fps"].get<double>());
+  return 0;
+}
+
+}  // namespace
+
+void AddSparseCommand(CLI::App& app) {
+  auto args = std::make_shared<SparseArgs>();
+  args->depth.source = "sensor";
+  CLI::App* sub = app.add_subcommand("sparse",
+                                     "Sparse RGB-D tracking and local mapping "
+                                     "(ORB-SLAM3 style) on a sequence");
+  sub->add_option("sequence", args->sequence, "Dataset folder (KITTI, TUM RGB-D, 7-Scenes, ...)")
+      ->required();
+  sub->add_option("--out", args->out, "Output folder")->required();
+  sub->add_option("--frames", args->frames, "Number of frames to process (0 = all)")
+      ->capture_default_str();
+  sub->add_option("--first", args->first, "First frame to process")->capture_default_str();
+  sub->add_option("--vocab", args->vocab,
+                  "Vocabulary file (hsdslam vocab train); default: train on "
+                  "the first frames");
+  sub->add_option("--vocab-frames", args->vocab_frames,
+                  "Frames used to train the vocabulary when --vocab is not given")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
+  sub->add_option("--features", args->features,
+                  "ORB features per frame (0: 1000, or 2000 for images wider "
+                  "than 1000 px)")
+      ->capture_default_str();
+  sub->add_option("--th-depth", args->th_depth,
+                  "Close/far split as a multiple of the baseline (ORB-SLAM ThDepth)")
+      ->capture_default_str();
+  sub->add_option("--baseline", args->baseline,
+                  "Baseline in metres for uR = u - b*fx/d (0: the sequence's, else 40 / fx)")
+      ->capture_default_str();
+  sub->add_flag("--deterministic", args->deterministic,
+                "Run local mapping synchronously after each keyframe "
+                "(reproducible output)");
+  AddDepthOptions(*sub, args->depth);
+  sub->footer(
+      "Writes trajectory.tum, trajectory.kitti, keyframes.tum, "
+      "map_points.ply, timing.csv and\n"
+      "summary.json to --out.\n\n"
+      "Example:\n"
+      "  hsdslam sparse ../shared/data/7scenes --depth sensor --frames "
+      "300 --out runs/7s");
+  sub->callback([args] { RunCommand([args] { return RunSparse(*args); }); });
+}
+
+}  // namespace hsdslam::app

@@ -1,0 +1,1 @@
+hsdslam_module(sparse DEPS hsdslam::io hsdslam::geometry ${OpenCV_LIBS} TBB::tbb Ceres::ceres)

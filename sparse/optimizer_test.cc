@@ -1,0 +1,253 @@
+#include "sparse/optimizer.h"
+
+#include <ceres/ceres.h>
+#include <gtest/gtest.h>
+
+#include <random>
+
+#include "sparse/reprojection.h"
+#include "sparse/test_scene.h"
+
+namespace hsdslam::sparse {
+namespace {
+
+const Intrinsics kK{500.0, 510.0, 320.0, 240.0, 40.0};
+
+geometry::SE3 SomePose() {
+  return geometry::SE3(geometry::SO3::Exp(Eigen::Vector3d(0.1, -0.2, 0.05)),
+                       Eigen::Vector3d(0.3, -0.1, 0.2));
+}
+
+void CheckJacobians(const Measurement& m) {
+  const geometry::SE3 T = SomePose();
+  const Eigen::Vector3d p(0.4, -0.3, 3.0);
+  Eigen::Vector3d r;
+  Eigen::Matrix<double, 3, 6> Jp;
+  Eigen::Matrix3d Jx;
+  ASSERT_TRUE(ReprojectionResidual(T, p, m, kK, &r, &Jp, &Jx));
+  const double h = 1e-6;
+  for (int k = 0; k < 6; ++k) {
+    geometry::Vec6 d = geometry::Vec6::Zero();
+    d(k) = h;
+    Eigen::Vector3d rp, rm;
+    ReprojectionResidual(geometry::SE3::Exp(d) * T, p, m, kK, &rp, nullptr, nullptr);
+    ReprojectionResidual(geometry::SE3::Exp(-d) * T, p, m, kK, &rm, nullptr, nullptr);
+    const Eigen::Vector3d num = (rp - rm) / (2 * h);
+    EXPECT_LT((num - Jp.col(k)).norm(), 1e-5 * (1 + num.norm())) << "pose column " << k;
+  }
+  for (int k = 0; k < 3; ++k) {
+    Eigen::Vector3d d = Eigen::Vector3d::Zero();
+    d(k) = h;
+    Eigen::Vector3d rp, rm;
+    ReprojectionResidual(T, p + d, m, kK, &rp, nullptr, nullptr);
+    ReprojectionResidual(T, p - d, m, kK, &rm, nullptr, nullptr);
+    const Eigen::Vector3d num = (rp - rm) / (2 * h);
+    EXPECT_LT((num - Jx.col(k)).norm(), 1e-5 * (1 + num.norm())) << "point column " << k;
+  }
+  if (!m.Stereo()) {
+    EXPECT_EQ(r(2), 0.0);
+    EXPECT_TRUE(Jp.row(2).isZero());
+  }
+}
+
+TEST(Reprojection, MonoJacobiansMatchNumeric) { CheckJacobians({300.0, 200.0, -1.0, 0.8}); }
+
+TEST(Reprojection, StereoJacobiansMatchNumeric) { CheckJacobians({300.0, 200.0, 290.0, 0.7}); }
+
+TEST(Reprojection, ResidualValues) {
+  const Eigen::Vector3d p(0.5, -0.25, 2.0);
+  Measurement m{0, 0, 0, 0.5};
+  m.u = kK.fx * 0.25 + kK.cx + 2.0;  // 2 px off
+  m.v = kK.fy * -0.125 + kK.cy;
+  m.u_right = kK.fx * 0.25 + kK.cx - kK.bf / 2.0;
+  Eigen::Vector3d r;
+  EXPECT_TRUE(ReprojectionResidual(geometry::SE3(), p, m, kK, &r, nullptr, nullptr));
+  EXPECT_NEAR(r(0), -1.0, 1e-12);  // (projection - measurement) / sigma
+  EXPECT_NEAR(r(1), 0.0, 1e-12);
+  EXPECT_NEAR(r(2), 0.0, 1e-12);
+  EXPECT_FALSE(ReprojectionResidual(geometry::SE3(), Eigen::Vector3d(0, 0, -1), m, kK, &r, nullptr,
+                                    nullptr));
+}
+
+TEST(Reprojection, CeresCostsMatchTheResidualAndManifold) {
+  const geometry::SE3 T = SomePose();
+  const Eigen::Vector3d p(0.4, -0.3, 3.0);
+  const Measurement m{300.0, 200.0, 290.0, 0.7};
+  PoseParams x = ToParams(T);
+  double point[3] = {p.x(), p.y(), p.z()};
+  ReprojectionCost<3> cost(m, kK);
+  const double* params[2] = {x.data(), point};
+  double res[3];
+  double Jpose[21], Jpoint[9];
+  double* jac[2] = {Jpose, Jpoint};
+  ASSERT_TRUE(cost.Evaluate(params, res, jac));
+  Eigen::Vector3d r;
+  Eigen::Matrix<double, 3, 6> Jp;
+  Eigen::Matrix3d Jx;
+  ReprojectionResidual(T, p, m, kK, &r, &Jp, &Jx);
+  for (int i = 0; i < 3; ++i) {
+    EXPECT_NEAR(res[i], r(i), 1e-12);
+    for (int k = 0; k < 6; ++k) EXPECT_NEAR(Jpose[i * 7 + k], Jp(i, k), 1e-12);
+    EXPECT_EQ(Jpose[i * 7 + 6], 0.0);
+    for (int k = 0; k < 3; ++k) EXPECT_NEAR(Jpoint[i * 3 + k], Jx(i, k), 1e-12);
+  }
+  // Plus and Minus are inverse to each other.
+  SE3LeftManifold manifold;
+  const double delta[6] = {0.01, -0.02, 0.03, 0.002, -0.001, 0.004};
+  PoseParams y;
+  ASSERT_TRUE(manifold.Plus(x.data(), delta, y.data()));
+  double back[6];
+  ASSERT_TRUE(manifold.Minus(y.data(), x.data(), back));
+  for (int k = 0; k < 6; ++k) EXPECT_NEAR(back[k], delta[k], 1e-10);
+}
+
+// A frame observing a synthetic scene with noise and a fraction of wrong matches.
+TEST(OptimizePose, RecoversPoseAndFlagsOutliers) {
+  const auto calib = testing::TestCalibration();
+  const auto scene = testing::RandomScene(400, 8);
+  const geometry::SE3 truth = SomePose();
+  for (bool with_depth : {true, false}) {
+    std::vector<int> point_of;
+    Frame f(testing::ObserveScene(scene, truth, calib, 0.5, with_depth, 3, &point_of), 0, 0);
+    ASSERT_GT(f.N(), 100u);
+    std::mt19937 rng(1);
+    std::vector<bool> corrupted(f.N(), false);
+    for (size_t i = 0; i < f.N(); ++i) {
+      Eigen::Vector3d p = scene.points[point_of[i]];
+      if (i % 10 == 0) {
+        p += Eigen::Vector3d(0.5, -0.4, 0.3);  // a wrong match
+        corrupted[i] = true;
+      }
+      f.map_points[i] = std::make_shared<MapPoint>(i, p, 0);
+    }
+    f.T_cam_world =
+        geometry::SE3::Exp((geometry::Vec6() << 0.05, -0.03, 0.04, 0.02, -0.01, 0.015).finished()) *
+        truth;
+    const int inliers = OptimizePose(f);
+    const geometry::SE3 err = *f.T_cam_world * truth.Inverse();
+    EXPECT_LT(err.Translation().norm(), 0.01) << "depth " << with_depth;
+    EXPECT_LT(err.Rotation().AngleRad(), 0.002) << "depth " << with_depth;
+    int flagged_corrupted = 0, flagged_good = 0;
+    for (size_t i = 0; i < f.N(); ++i) {
+      if (f.outlier[i]) (corrupted[i] ? flagged_corrupted : flagged_good)++;
+    }
+    const int num_corrupted =
+        static_cast<int>(std::count(corrupted.begin(), corrupted.end(), true));
+    EXPECT_GE(flagged_corrupted, num_corrupted - 2);
+    EXPECT_LE(flagged_good, static_cast<int>(0.1 * f.N()));
+    EXPECT_EQ(inliers, static_cast<int>(f.N()) - flagged_corrupted - flagged_good);
+  }
+}
+
+TEST(OptimizePose, TooFewMatchesLeavesPoseAlone) {
+  const auto calib = testing::TestCalibration();
+  const auto scene = testing::RandomScene(50, 2);
+  std::vector<int> point_of;
+  Frame f(testing::ObserveScene(scene, geometry::SE3(), calib, 0.0, true, 3, &point_of), 0, 0);
+  EXPECT_EQ(OptimizePose(f), 0);  // no pose set
+  f.T_cam_world = geometry::SE3();
+  EXPECT_EQ(OptimizePose(f), 0);  // no matches
+}
+
+// Local BA over a chain of keyframes with noisy poses and points recovers them.
+TEST(LocalBundleAdjustment, RecoversPosesAndPointsFromNoisyObservations) {
+  const auto calib = testing::TestCalibration();
+  const auto scene = testing::RandomScene(500, 17);
+  Map map;
+  std::vector<std::shared_ptr<KeyFrame>> kfs;
+  std::vector<geometry::SE3> truth;
+  std::map<int, std::shared_ptr<MapPoint>> points;
+  std::mt19937 rng(9);
+  std::normal_distribution<double> n01(0.0, 1.0);
+  for (int k = 0; k < 5; ++k) {
+    const geometry::SE3 T_cw(geometry::SO3::Exp(Eigen::Vector3d(0, 0.02 * k, 0)),
+                             Eigen::Vector3d(-0.4 * k, 0.01 * k, 0));
+    truth.push_back(T_cw);
+    std::vector<int> point_of;
+    // Depth on every other keyframe: both residual kinds take part.
+    Frame frame(testing::ObserveScene(scene, T_cw, calib, 0.3, k % 2 == 0, 100 + k, &point_of), k,
+                0.1 * k);
+    geometry::Vec6 noise;
+    for (int d = 0; d < 6; ++d) noise(d) = (d < 3 ? 0.02 : 0.005) * n01(rng);
+    frame.T_cam_world = k == 0 ? T_cw : geometry::SE3::Exp(noise) * T_cw;
+    auto kf = std::make_shared<KeyFrame>(map.NewKeyFrameId(), frame);
+    map.AddKeyFrame(kf);
+    for (size_t i = 0; i < point_of.size(); ++i) {
+      auto& mp = points[point_of[i]];
+      if (!mp) {
+        const Eigen::Vector3d noisy =
+            scene.points[point_of[i]] + 0.03 * Eigen::Vector3d(n01(rng), n01(rng), n01(rng));
+        mp = std::make_shared<MapPoint>(map.NewMapPointId(), noisy, kf->id());
+        map.AddMapPoint(mp);
+      }
+      map.AddObservation(mp, kf, static_cast<int>(i));
+    }
+    kfs.push_back(kf);
+  }
+  for (auto& [i, mp] : points) map.UpdateNormalAndDepth(*mp);
+  for (const auto& kf : kfs) map.UpdateConnections(kf);
+
+  auto pose_error = [&] {
+    double e = 0;
+    for (size_t k = 1; k < kfs.size(); ++k) {
+      e += (kfs[k]->T_cam_world() * truth[k].Inverse()).Translation().norm();
+    }
+    return e / static_cast<double>(kfs.size() - 1);
+  };
+  // Median over the points seen by two or more keyframes (one view leaves a mono point free).
+  auto point_error = [&] {
+    std::vector<double> e;
+    for (auto& [i, mp] : points) {
+      if (mp->bad() || mp->observations().size() < 2) continue;
+      e.push_back((mp->position() - scene.points[i]).norm());
+    }
+    std::nth_element(e.begin(), e.begin() + e.size() / 2, e.end());
+    return e[e.size() / 2];
+  };
+  const double pose_before = pose_error(), point_before = point_error();
+  const LocalBAStats stats = LocalBundleAdjustment(kfs.back(), map, nullptr, 20);
+  EXPECT_TRUE(stats.ran);
+  EXPECT_GE(stats.fixed_keyframes, 1);  // the map's first keyframe
+  EXPECT_LT(pose_error(), 0.2 * pose_before);
+  EXPECT_LT(pose_error(), 0.005);
+  EXPECT_LT(point_error(), 0.3 * point_before)
+      << "before " << point_before << " erased " << stats.outliers_erased;
+  EXPECT_EQ(kfs[0]->T_cam_world().Translation().norm(), 0.0);  // fixed
+}
+
+TEST(LocalBundleAdjustment, AbortFlagStopsEarly) {
+  const auto calib = testing::TestCalibration();
+  const auto scene = testing::RandomScene(300, 3);
+  Map map;
+  std::vector<std::shared_ptr<KeyFrame>> kfs;
+  std::map<int, std::shared_ptr<MapPoint>> points;
+  for (int k = 0; k < 3; ++k) {
+    std::vector<int> point_of;
+    const geometry::SE3 T(geometry::SO3(), Eigen::Vector3d(-0.3 * k, 0, 0));
+    Frame frame(testing::ObserveScene(scene, T, calib, 0.5, true, k, &point_of), k, k);
+    // Off by 5 cm: an unaborted BA would move the poses.
+    frame.T_cam_world =
+        k == 0 ? T : geometry::SE3(geometry::SO3(), Eigen::Vector3d(0.05, 0, 0)) * T;
+    auto kf = std::make_shared<KeyFrame>(map.NewKeyFrameId(), frame);
+    map.AddKeyFrame(kf);
+    for (size_t i = 0; i < point_of.size(); ++i) {
+      auto& mp = points[point_of[i]];
+      if (!mp) {
+        mp = std::make_shared<MapPoint>(map.NewMapPointId(), scene.points[point_of[i]], kf->id());
+        map.AddMapPoint(mp);
+      }
+      map.AddObservation(mp, kf, static_cast<int>(i));
+    }
+    kfs.push_back(kf);
+  }
+  for (const auto& kf : kfs) map.UpdateConnections(kf);
+  const geometry::SE3 before = kfs[2]->T_cam_world();
+  const std::atomic<bool> abort{true};
+  const LocalBAStats stats = LocalBundleAdjustment(kfs[2], map, &abort);
+  EXPECT_TRUE(stats.ran);
+  EXPECT_TRUE(stats.aborted);
+  EXPECT_LT((kfs[2]->T_cam_world().Translation() - before.Translation()).norm(), 0.02);
+}
+
+}  // namespace
+}  // namespace hsdslam::sparse

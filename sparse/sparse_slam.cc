@@ -1,0 +1,139 @@
+#include "sparse/sparse_slam.h"
+
+#include <chrono>
+#include <cmath>
+#include <stdexcept>
+
+namespace hsdslam::sparse {
+
+void SparseSlamOptions::Check() const {
+  orb.Check();
+  tracking.Check();
+  mapping.Check();
+  if (!(th_depth > 0)) throw std::invalid_argument("sparse: th_depth must be > 0");
+  if (!(virtual_bf > 0)) throw std::invalid_argument("sparse: virtual_bf must be > 0");
+}
+
+SparseSlam::SparseSlam(const geometry::PinholeCamera& camera, double baseline,
+                       std::shared_ptr<const Vocabulary> vocabulary,
+                       const SparseSlamOptions& options)
+    : options_(options), vocabulary_(std::move(vocabulary)) {
+  options_.Check();
+  options_.mapping.deterministic = options_.mapping.deterministic || options_.deterministic;
+  if (!vocabulary_ || vocabulary_->Empty()) {
+    throw std::invalid_argument("sparse: the vocabulary is empty");
+  }
+  extractor_ = std::make_unique<OrbExtractor>(options_.orb);
+  calib_ = Calibration::Create(camera, baseline > 0 ? baseline : options_.virtual_bf / camera.fx(),
+                               options_.th_depth, *extractor_);
+  map_ = std::make_unique<Map>();
+  database_ = std::make_unique<KeyFrameDatabase>();
+  local_mapping_ = std::make_unique<LocalMapping>(options_.mapping, *map_, *database_);
+  tracking_ = std::make_unique<Tracking>(options_.tracking, vocabulary_, *map_, *database_,
+                                         *local_mapping_);
+}
+
+SparseSlam::~SparseSlam() {
+  if (local_mapping_) local_mapping_->Shutdown();
+}
+
+FrameResult SparseSlam::ProcessFrame(const cv::Mat& gray, const cv::Mat& depth, size_t index,
+                                     double timestamp) {
+  const auto t0 = std::chrono::steady_clock::now();
+  auto ms_since = [](std::chrono::steady_clock::time_point t) {
+    return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t).count();
+  };
+  FrameResult r;
+  r.index = index;
+  r.timestamp = timestamp;
+  if (gray.empty() || gray.type() != CV_8UC1) {
+    throw std::invalid_argument("sparse: frame " + std::to_string(index) +
+                                ": the grey image must be a non-empty CV_8UC1 image");
+  }
+  if (gray.cols != calib_->camera.width() || gray.rows != calib_->camera.height()) {
+    throw std::invalid_argument("sparse: frame " + std::to_string(index) + " is " +
+                                std::to_string(gray.cols) + "x" + std::to_string(gray.rows) +
+                                " but the camera is " + std::to_string(calib_->camera.width()) +
+                                "x" + std::to_string(calib_->camera.height()));
+  }
+  if (!std::isfinite(timestamp)) {
+    r.warnings.push_back("timestamp is not finite");
+  } else if (last_timestamp_ && timestamp <= *last_timestamp_) {
+    r.warnings.push_back("timestamp " + std::to_string(timestamp) + " does not advance (previous " +
+                         std::to_string(*last_timestamp_) + ")");
+  }
+  if (std::isfinite(timestamp)) last_timestamp_ = timestamp;
+  if (depth.empty()) r.warnings.push_back("no depth map: monocular observations only");
+
+  std::string warning;
+  auto features = ExtractFeatures(gray, depth, *extractor_, calib_, &warning);
+  if (!warning.empty()) r.warnings.push_back(warning);
+  r.num_features = static_cast<int>(features->N());
+  if (features->N() < 50) {
+    r.warnings.push_back("only " + std::to_string(features->N()) +
+                         " features (black, saturated or textureless image?)");
+  }
+  r.extract_ms = ms_since(t0);
+
+  const TrackResult t = tracking_->Track(std::move(features), index, timestamp);
+  r.state = t.state;
+  r.T_world_cam = t.T_world_cam;
+  r.inliers = t.inliers;
+  r.method = t.method;
+  r.track_ms = t.times.track_ms;
+  r.local_map_ms = t.times.local_map_ms;
+  r.keyframe_ms = t.times.keyframe_ms;
+  if (t.new_keyframe) {
+    r.keyframe = true;
+    const auto t1 = std::chrono::steady_clock::now();
+    local_mapping_->InsertKeyFrame(t.new_keyframe);
+    if (options_.mapping.deterministic) r.mapping_ms = ms_since(t1);
+  }
+  r.total_ms = ms_since(t0);
+  return r;
+}
+
+void SparseSlam::Finish() { local_mapping_->WaitUntilIdle(); }
+
+void SparseSlam::SetKeyFrameObserver(LocalMapping::KeyFrameObserver observer) {
+  local_mapping_->SetKeyFrameObserver(std::move(observer));
+}
+
+std::vector<KeyFramePose> SparseSlam::KeyFramePoses() const {
+  std::lock_guard<std::mutex> lock(map_->mutex());
+  std::vector<KeyFramePose> out;
+  for (const auto& kf : map_->KeyFrames()) {
+    out.push_back({kf->id(), kf->frame_index(), kf->timestamp(), kf->T_world_cam()});
+  }
+  return out;
+}
+
+std::vector<TrajectoryEntry> SparseSlam::Trajectory() const {
+  std::lock_guard<std::mutex> lock(map_->mutex());
+  std::vector<TrajectoryEntry> out;
+  for (const auto& rec : tracking_->records()) {
+    auto T = map_->ResolveRelativePose(rec.reference_kf_id, rec.T_cam_ref);
+    if (!T) continue;
+    out.push_back({rec.index, rec.timestamp, *T, !rec.lost});
+  }
+  return out;
+}
+
+std::vector<Eigen::Vector3d> SparseSlam::MapPointPositions() const {
+  std::lock_guard<std::mutex> lock(map_->mutex());
+  std::vector<Eigen::Vector3d> out;
+  for (const auto& mp : map_->MapPoints()) out.push_back(mp->position());
+  return out;
+}
+
+size_t SparseSlam::NumKeyFrames() const {
+  std::lock_guard<std::mutex> lock(map_->mutex());
+  return map_->NumKeyFrames();
+}
+
+size_t SparseSlam::NumMapPoints() const {
+  std::lock_guard<std::mutex> lock(map_->mutex());
+  return map_->NumMapPoints();
+}
+
+}  // namespace hsdslam::sparse
