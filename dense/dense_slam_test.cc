@@ -107,7 +107,8 @@ TEST(DenseSlam, SevenScenesFirst60FramesAte) {
   const auto root = hsdslam::testing::SharedData("7scenes");
   HSDSLAM_REQUIRE_DATA(root);
   const auto seq = io::OpenSequence(root);
-  const size_t n = std::min<size_t>(60, seq->NumFrames());
+  const size_t frames = hsdslam::testing::kSanitizerBuild ? 12 : 60;
+  const size_t n = std::min<size_t>(frames, seq->NumFrames());
   DenseSlam slam(seq->Camera());
   std::vector<Vec3> est, gt;
   int failed = 0;
