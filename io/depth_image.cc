@@ -53,4 +53,12 @@ cv::Mat ReadImage(const std::filesystem::path& file, bool color) {
   return img;
 }
 
+void CheckImageSize(const cv::Mat& img, int width, int height, const std::filesystem::path& file,
+                    const std::string& what) {
+  if (img.cols != width || img.rows != height) {
+    throw IoError(file, what + " is " + std::to_string(img.cols) + "x" + std::to_string(img.rows) +
+                            ", expected " + std::to_string(width) + "x" + std::to_string(height));
+  }
+}
+
 }  // namespace hsdslam::io

@@ -4,6 +4,7 @@
 
 #include <filesystem>
 #include <optional>
+#include <string>
 
 #include <opencv2/core.hpp>
 
@@ -19,5 +20,10 @@ void WriteDepthPng(const std::filesystem::path& file, const cv::Mat& depth_m, do
 
 // Reads a grey or colour image; throws IoError naming the file when it is missing or undecodable.
 cv::Mat ReadImage(const std::filesystem::path& file, bool color);
+
+// Throws IoError naming `file` when `img` (described as `what`, e.g. "depth map") is not
+// width x height.
+void CheckImageSize(const cv::Mat& img, int width, int height, const std::filesystem::path& file,
+                    const std::string& what);
 
 }  // namespace hsdslam::io

@@ -156,11 +156,7 @@ std::optional<size_t> FrameNumber(const std::string& stem) {
 
 void CheckSize(const cv::Mat& img, const geometry::PinholeCamera& cam, const fs::path& file,
                const std::string& what) {
-  if (img.cols != cam.width() || img.rows != cam.height()) {
-    throw IoError(file, what + " is " + std::to_string(img.cols) + "x" + std::to_string(img.rows) +
-                            ", expected " + std::to_string(cam.width()) + "x" +
-                            std::to_string(cam.height()));
-  }
+  CheckImageSize(img, cam.width(), cam.height(), file, what);
 }
 
 class KittiRawSequence final : public Sequence {

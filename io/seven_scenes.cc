@@ -204,17 +204,11 @@ class SevenScenesSequence : public Sequence {
     frame.timestamp = Timestamp(i);
     frame.name = FrameName(i);
     frame.color = ReadImage(f.color, /*color=*/true);
-    if (frame.color.cols != kWidth || frame.color.rows != kHeight) {
-      throw IoError(f.color, "image is " + std::to_string(frame.color.cols) + "x" +
-                                 std::to_string(frame.color.rows) + ", expected 640x480");
-    }
+    CheckImageSize(frame.color, kWidth, kHeight, f.color, "image");
     cv::cvtColor(frame.color, frame.gray, cv::COLOR_BGR2GRAY);
     if (!f.depth.empty()) {
       frame.depth = ReadDepthPng(f.depth, kDepthScale, kNoDepth);
-      if (frame.depth.size() != frame.color.size()) {
-        throw IoError(f.depth, "depth map is " + std::to_string(frame.depth.cols) + "x" +
-                                   std::to_string(frame.depth.rows) + ", expected 640x480");
-      }
+      CheckImageSize(frame.depth, kWidth, kHeight, f.depth, "depth map");
     }
     frame.T_world_cam = f.T_world_cam;
     return frame;

@@ -174,17 +174,11 @@ class TumRgbdSequence : public Sequence {
     frame.timestamp = f.stamp;
     frame.name = f.color.stem().string();
     frame.color = ReadImage(f.color, /*color=*/true);
-    if (frame.color.cols != kWidth || frame.color.rows != kHeight) {
-      throw IoError(f.color, "image is " + std::to_string(frame.color.cols) + "x" +
-                                 std::to_string(frame.color.rows) + ", expected 640x480");
-    }
+    CheckImageSize(frame.color, kWidth, kHeight, f.color, "image");
     cv::cvtColor(frame.color, frame.gray, cv::COLOR_BGR2GRAY);
     if (!f.depth.empty()) {
       frame.depth = ReadDepthPng(f.depth, kDepthFactor);
-      if (frame.depth.size() != frame.color.size()) {
-        throw IoError(f.depth, "depth map is " + std::to_string(frame.depth.cols) + "x" +
-                                   std::to_string(frame.depth.rows) + ", expected 640x480");
-      }
+      CheckImageSize(frame.depth, kWidth, kHeight, f.depth, "depth map");
     }
     frame.T_world_cam = f.T_world_cam;
     return frame;

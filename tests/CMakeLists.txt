@@ -27,3 +27,10 @@ target_compile_definitions(cli_eval_surface_tests PRIVATE HSDSLAM_BINARY="$<TARG
 add_dependencies(cli_eval_surface_tests hsdslam)
 gtest_discover_tests(cli_eval_surface_tests DISCOVERY_TIMEOUT 60
   PROPERTIES ENVIRONMENT "HSDSLAM_SHARED=${HSDSLAM_SHARED_DIR}")
+
+# The sparse tracker on a drive the project renders itself (exact depth).
+add_executable(sparse_rendered_tests sparse_rendered_test.cc)
+target_link_libraries(sparse_rendered_tests PRIVATE hsdslam::sparse hsdslam::synth hsdslam::io hsdslam_testing
+  GTest::gtest_main hsdslam_options)
+gtest_discover_tests(sparse_rendered_tests DISCOVERY_TIMEOUT 60
+  PROPERTIES ENVIRONMENT "HSDSLAM_SHARED=${HSDSLAM_SHARED_DIR}")

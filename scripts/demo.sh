@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# The main job on the embedded default, no download: render the default driving sequence (a
+# town block driven twice), look at it, track it with the sparse RGB-D tracker fed by
+# network-like predicted depth whose scale is recovered from the ground plane and the known
+# camera height, and evaluate the trajectory against the exact ground truth.
+#   scripts/demo.sh [OUT_DIR]        (default out/demo)
+# Set DEMO_SIZE (default 620x188) or DEMO_FRAMES to change the rendering.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${1:-out/demo}
+SIZE=${DEMO_SIZE:-620x188}
+FRAMES=${DEMO_FRAMES:-0}
+
+scripts/build.sh hsdslam
+HSDSLAM=${BUILD_DIR:-build}/apps/hsdslam
+
+echo "=== 1/4 render the default sequence (preset loop, $SIZE) into $OUT"
+"$HSDSLAM" synth --preset loop --size "$SIZE" --frames "$FRAMES" --out "$OUT"
+
+echo "=== 2/4 what it holds"
+"$HSDSLAM" info "$OUT" --json "$OUT/info.json" --contact-sheet "$OUT/contact_sheet.png"
+
+echo "=== 3/4 sparse tracking with predicted depth, ground-plane scale"
+"$HSDSLAM" sparse "$OUT" --depth predicted --scale ground --out "$OUT/sparse"
+
+echo "=== 4/4 trajectory accuracy against the ground truth"
+"$HSDSLAM" eval --gt "$OUT/poses/00.txt" --est "$OUT/sparse/trajectory.kitti" \
+  --json "$OUT/sparse/eval.json" --plot "$OUT/sparse/eval.png"
+
+echo "done: see $OUT/contact_sheet.png, $OUT/sparse/eval.png and $OUT/sparse/summary.json"
