@@ -10,6 +10,7 @@
 #include <spdlog/spdlog.h>
 
 #include "apps/hsdslam/commands.h"
+#include "apps/hsdslam/json_file.h"
 #include "apps/hsdslam/depth_cli.h"
 #include "apps/hsdslam/progress.h"
 #include "dense/dense_slam.h"
@@ -118,7 +119,7 @@ int RunDense(const DenseArgs& args) {
                           {"total", Median(t_total)}};
   const double med = Median(t_total);
   summary["median_fps"] = med > 0 ? 1000.0 / med : 0.0;
-  std::ofstream(out / "summary.json") << summary.dump(2) << '\n';
+  WriteJsonFile(out / "summary.json", summary);
   spdlog::info("dense: {} frames, {} tracked, {} surfels ({} stable), median {:.1f} ms/frame -> {}",
                n, tracked, slam.map().size(), cloud.size(), med, out.string());
   return 0;

@@ -7,6 +7,7 @@
 #include <nlohmann/json.hpp>
 
 #include "apps/hsdslam/commands.h"
+#include "apps/hsdslam/json_file.h"
 #include "eval/plot.h"
 #include "eval/trajectory_metrics.h"
 #include "io/error.h"
@@ -48,12 +49,7 @@ int RunEval(const EvalArgs& args) {
     j["gt_file"] = args.gt;
     j["est_file"] = args.est;
     j["max_dt"] = options.max_dt;
-    const std::filesystem::path out_file(args.json);
-    if (out_file.has_parent_path()) std::filesystem::create_directories(out_file.parent_path());
-    std::ofstream out(out_file);
-    if (!out) throw io::IoError(out_file, "cannot open for writing");
-    out << j.dump(2) << "\n";
-    if (!out) throw io::IoError(out_file, "write failed");
+    WriteJsonFile(args.json, j);
     std::cout << "wrote " << args.json << "\n";
   }
   if (!args.plot.empty()) {

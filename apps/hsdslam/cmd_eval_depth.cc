@@ -6,6 +6,7 @@
 #include <nlohmann/json.hpp>
 
 #include "apps/hsdslam/commands.h"
+#include "apps/hsdslam/json_file.h"
 #include "eval/depth_metrics.h"
 #include "io/error.h"
 
@@ -45,12 +46,7 @@ int RunEvalDepth(const EvalDepthArgs& args) {
     j["cap_m"] = options.cap_m;
     j["garg_crop"] = options.garg_crop;
     j["median_scaling"] = options.median_scaling;
-    const std::filesystem::path out_file(args.json);
-    if (out_file.has_parent_path()) std::filesystem::create_directories(out_file.parent_path());
-    std::ofstream out(out_file);
-    if (!out) throw io::IoError(out_file, "cannot open for writing");
-    out << j.dump(2) << "\n";
-    if (!out) throw io::IoError(out_file, "write failed");
+    WriteJsonFile(args.json, j);
     std::cout << "wrote " << args.json << "\n";
   }
   return 0;

@@ -9,6 +9,7 @@
 #include <nlohmann/json.hpp>
 
 #include "apps/hsdslam/commands.h"
+#include "apps/hsdslam/json_file.h"
 #include "eval/surface_metrics.h"
 #include "io/error.h"
 #include "io/ply.h"
@@ -69,12 +70,7 @@ int RunEvalSurface(const EvalSurfaceArgs& args) {
       j["align"]["max_correspondence_m"] = options.icp.max_correspondence_m;
       j["align"]["trim_fraction"] = options.icp.trim_fraction;
     }
-    const std::filesystem::path out_file(args.json);
-    if (out_file.has_parent_path()) std::filesystem::create_directories(out_file.parent_path());
-    std::ofstream out(out_file);
-    if (!out) throw io::IoError(out_file, "cannot open for writing");
-    out << j.dump(2) << "\n";
-    if (!out) throw io::IoError(out_file, "write failed");
+    WriteJsonFile(args.json, j);
     std::cout << "wrote " << args.json << "\n";
   }
   return 0;

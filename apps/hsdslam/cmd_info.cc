@@ -13,6 +13,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "apps/hsdslam/commands.h"
+#include "apps/hsdslam/json_file.h"
 #include "depth/depth_colormap.h"
 #include "io/error.h"
 #include "io/sequence.h"
@@ -120,11 +121,7 @@ int RunInfo(const InfoArgs& args) {
     for (io::Channel c : channels) j["channels"].push_back(io::ChannelName(c));
     // null, not 0, when there is nothing to measure.
     j["gt_path_length_m"] = has_gt ? nlohmann::json(gt_length) : nlohmann::json(nullptr);
-    std::ofstream out(args.json_out);
-    if (!out) throw io::IoError(args.json_out, "cannot open for writing");
-    out << j.dump(2) << "\n";
-    out.close();
-    if (!out) throw io::IoError(args.json_out, "write failed");
+    WriteJsonFile(args.json_out, j);
   }
   if (!args.contact_sheet.empty()) {
     WriteContactSheet(*seq, args.sheet_frames, args.contact_sheet);

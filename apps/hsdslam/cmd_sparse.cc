@@ -12,6 +12,7 @@
 #include <string>
 
 #include "apps/hsdslam/commands.h"
+#include "apps/hsdslam/json_file.h"
 #include "apps/hsdslam/depth_cli.h"
 #include "apps/hsdslam/progress.h"
 #include "eval/trajectory_metrics.h"
@@ -201,9 +202,7 @@ int RunSparse(const SparseArgs& args) {
     summary["ate_pairs"] = ate.stats.count;
     spdlog::info("ATE (SE3) RMSE {:.4f} m over {} frames", ate.stats.rmse, ate.stats.count);
   }
-  std::ofstream js(out / "summary.json");
-  if (!js) throw io::IoError(out / "summary.json", "cannot write");
-  js << summary.dump(2) << "\n";
+  WriteJsonFile(out / "summary.json", summary);
   spdlog::info(
       "sparse: {} frames, {} with a pose, {} keyframes, {} map "
       "points, {:.1f} frames/s",
