@@ -99,7 +99,7 @@ void BM_TrackTum(benchmark::State& state) {
   std::vector<hsdslam::io::Frame> frames;
   for (size_t i = 0; i < seq->NumFrames(); ++i) frames.push_back(seq->LoadFrame(i));
   sp::SparseSlamOptions o;
-  o.deterministic = state.range(0) != 0;
+  o.deterministic = state.range(0) != 0;  // 0: free-running
   std::vector<cv::Mat> grays;
   for (size_t i = 0; i < 10; ++i) grays.push_back(frames[i].gray);
   const auto vocab = std::make_shared<sp::Vocabulary>(

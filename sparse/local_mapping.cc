@@ -28,7 +28,7 @@ void LocalMappingOptions::Check() const {
 LocalMapping::LocalMapping(const LocalMappingOptions& options, Map& map, KeyFrameDatabase& database)
     : options_(options), map_(map), database_(database) {
   options_.Check();
-  if (!options_.deterministic) thread_ = std::thread([this] { Run(); });
+  if (!options_.synchronous) thread_ = std::thread([this] { Run(); });
 }
 
 LocalMapping::~LocalMapping() { Shutdown(); }
@@ -51,7 +51,7 @@ size_t LocalMapping::KeyFramesInQueue() const {
 bool LocalMapping::HasNewKeyFrames() const { return KeyFramesInQueue() > 0; }
 
 void LocalMapping::InsertKeyFrame(const std::shared_ptr<KeyFrame>& kf) {
-  if (options_.deterministic) {
+  if (options_.synchronous) {
     Process(kf);
     return;
   }
@@ -64,7 +64,7 @@ void LocalMapping::InsertKeyFrame(const std::shared_ptr<KeyFrame>& kf) {
 }
 
 void LocalMapping::WaitUntilIdle() {
-  if (options_.deterministic) return;
+  if (options_.synchronous) return;
   std::unique_lock<std::mutex> lock(queue_mutex_);
   idle_cv_.wait(lock, [this] { return (queue_.empty() && !busy_) || stop_; });
 }
@@ -137,7 +137,7 @@ void LocalMapping::Process(const std::shared_ptr<KeyFrame>& kf) {
     observer = observer_;
   }
   if (observer && !bad) observer(kf);
-  if (options_.deterministic) accept_.store(true);
+  if (options_.synchronous) accept_.store(true);
   const double ms =
       std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
   std::lock_guard<std::mutex> lock(stats_mutex_);

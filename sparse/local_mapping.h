@@ -1,7 +1,8 @@
 // Local mapping (ORB-SLAM3 LocalMapping): keyframe insertion, recent map point culling,
 // triangulation with covisible keyframes, fusion of duplicates, local BA, keyframe culling. Runs in
-// its own thread, or synchronously inside InsertKeyFrame when `deterministic` is set (then a run is
-// reproducible bit for bit).
+// its own thread, or inside InsertKeyFrame when `synchronous` is set. Either way a run is
+// reproducible when the caller waits for WaitUntilIdle() before it touches the map again (what
+// SparseSlam does in its default deterministic mode).
 #pragma once
 
 #include <atomic>
@@ -19,7 +20,7 @@
 namespace hsdslam::sparse {
 
 struct LocalMappingOptions {
-  bool deterministic = false;
+  bool synchronous = false;  // no thread: InsertKeyFrame processes the keyframe itself
   int triangulation_neighbours = 10;  // best covisible keyframes used for new points (RGB-D)
   int fuse_neighbours = 10;           // first ring of SearchInNeighbors (second ring: 20 each)
   int ba_iterations = 10;
@@ -51,7 +52,7 @@ class LocalMapping {
   LocalMapping(const LocalMapping&) = delete;
   LocalMapping& operator=(const LocalMapping&) = delete;
 
-  // Queues a keyframe (already in the map) for processing; in deterministic mode processes it
+  // Queues a keyframe (already in the map) for processing; in synchronous mode processes it
   // before returning. The caller must not hold the map mutex.
   void InsertKeyFrame(const std::shared_ptr<KeyFrame>& kf);
   // True while nothing is being processed (the tracker's "local mapping idle").

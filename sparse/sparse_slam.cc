@@ -10,6 +10,7 @@ void SparseSlamOptions::Check() const {
   orb.Check();
   tracking.Check();
   mapping.Check();
+  loops.Check();
   if (!(th_depth > 0)) throw std::invalid_argument("sparse: th_depth must be > 0");
   if (!(virtual_bf > 0)) throw std::invalid_argument("sparse: virtual_bf must be > 0");
 }
@@ -19,7 +20,6 @@ SparseSlam::SparseSlam(const geometry::PinholeCamera& camera, double baseline,
                        const SparseSlamOptions& options)
     : options_(options), vocabulary_(std::move(vocabulary)) {
   options_.Check();
-  options_.mapping.deterministic = options_.mapping.deterministic || options_.deterministic;
   if (!vocabulary_ || vocabulary_->Empty()) {
     throw std::invalid_argument("sparse: the vocabulary is empty");
   }
@@ -29,12 +29,24 @@ SparseSlam::SparseSlam(const geometry::PinholeCamera& camera, double baseline,
   map_ = std::make_unique<Map>();
   database_ = std::make_unique<KeyFrameDatabase>();
   local_mapping_ = std::make_unique<LocalMapping>(options_.mapping, *map_, *database_);
+  options_.loops.deterministic = options_.deterministic;
+  loop_closing_ = std::make_unique<LoopClosing>(options_.loops, *map_, *database_);
+  local_mapping_->SetKeyFrameObserver([this](const std::shared_ptr<KeyFrame>& kf) {
+    loop_closing_->InsertKeyFrame(kf);
+    LocalMapping::KeyFrameObserver observer;
+    {
+      std::lock_guard<std::mutex> lock(observer_mutex_);
+      observer = keyframe_observer_;
+    }
+    if (observer) observer(kf);
+  });
   tracking_ = std::make_unique<Tracking>(options_.tracking, vocabulary_, *map_, *database_,
                                          *local_mapping_);
 }
 
 SparseSlam::~SparseSlam() {
   if (local_mapping_) local_mapping_->Shutdown();
+  if (loop_closing_) loop_closing_->Shutdown();
 }
 
 FrameResult SparseSlam::ProcessFrame(const cv::Mat& gray, const cv::Mat& depth, size_t index,
@@ -74,6 +86,11 @@ FrameResult SparseSlam::ProcessFrame(const cv::Mat& gray, const cv::Mat& depth, 
                          " features (black, saturated or textureless image?)");
   }
   r.extract_ms = ms_since(t0);
+  if (options_.deterministic) {
+    const auto t_wait = std::chrono::steady_clock::now();
+    WaitForBackEnd(index);
+    r.mapping_ms = ms_since(t_wait);
+  }
 
   const TrackResult t = tracking_->Track(std::move(features), index, timestamp);
   r.state = t.state;
@@ -87,16 +104,34 @@ FrameResult SparseSlam::ProcessFrame(const cv::Mat& gray, const cv::Mat& depth, 
     r.keyframe = true;
     const auto t1 = std::chrono::steady_clock::now();
     local_mapping_->InsertKeyFrame(t.new_keyframe);
-    if (options_.mapping.deterministic) r.mapping_ms = ms_since(t1);
+    if (options_.mapping.synchronous) r.mapping_ms += ms_since(t1);
   }
   r.total_ms = ms_since(t0);
   return r;
 }
 
-void SparseSlam::Finish() { local_mapping_->WaitUntilIdle(); }
+void SparseSlam::WaitForBackEnd(size_t index) {
+  local_mapping_->WaitUntilIdle();
+  loop_closing_->WaitUntilIdle();
+  const std::optional<size_t> loop_frame = loop_closing_->PendingGlobalBAFrame();
+  if (loop_frame && index >= *loop_frame + options_.global_ba_merge_frames) {
+    loop_closing_->MergeGlobalBA();
+  }
+}
+
+void SparseSlam::Finish() {
+  local_mapping_->WaitUntilIdle();
+  loop_closing_->WaitUntilIdle();
+  loop_closing_->MergeGlobalBA();
+}
 
 void SparseSlam::SetKeyFrameObserver(LocalMapping::KeyFrameObserver observer) {
-  local_mapping_->SetKeyFrameObserver(std::move(observer));
+  std::lock_guard<std::mutex> lock(observer_mutex_);
+  keyframe_observer_ = std::move(observer);
+}
+
+void SparseSlam::SetLoopObserver(LoopClosing::Observer observer) {
+  loop_closing_->SetLoopObserver(std::move(observer));
 }
 
 std::vector<KeyFramePose> SparseSlam::KeyFramePoses() const {

@@ -3,6 +3,7 @@
 #pragma once
 
 #include <memory>
+#include <mutex>
 #include <opencv2/core.hpp>
 #include <optional>
 #include <string>
@@ -12,6 +13,7 @@
 #include "geometry/se3.h"
 #include "sparse/keyframe_database.h"
 #include "sparse/local_mapping.h"
+#include "sparse/loop_closing.h"
 #include "sparse/map.h"
 #include "sparse/orb_extractor.h"
 #include "sparse/tracking.h"
@@ -23,13 +25,19 @@ struct SparseSlamOptions {
   OrbExtractorOptions orb;
   TrackingOptions tracking;
   LocalMappingOptions mapping;
+  LoopClosingOptions loops;  // loops.deterministic follows `deterministic`
+  // Deterministic mode: a loop's global BA is merged at the first frame this many frames after the
+  // loop keyframe's (waiting for it there if needed), so the result does not depend on timing.
+  size_t global_ba_merge_frames = 20;
   double th_depth = 40.0;  // ORB-SLAM ThDepth: close points have depth < ThDepth * b
   // For cameras without a baseline (RGB-D): the virtual bf = b * fx in pixel-metres, 40 as in
   // ORB-SLAM's TUM configs (b = 0.0773 m at TUM's fx).
   double virtual_bf = 40.0;
-  // Runs local mapping synchronously after each keyframe instead of in its own thread: the same
-  // input then gives the same output, at the cost of tracking waiting for mapping.
-  bool deterministic = false;
+  // The same input gives the same output: local mapping still runs in its own thread, overlapping
+  // the next frame's feature extraction (and whatever the caller does between frames, e.g. depth
+  // inference), but tracking waits until it is idle before touching the map. false is ORB-SLAM's
+  // free-running mode: tracking and mapping race, a little faster, not reproducible.
+  bool deterministic = true;
   void Check() const;
 };
 
@@ -43,7 +51,8 @@ struct FrameResult {
   bool keyframe = false;
   std::string method;
   std::vector<std::string> warnings;  // bad input noticed on this frame
-  // Per-stage wall time in milliseconds (mapping: synchronous local mapping only).
+  // Per-stage wall time in milliseconds (mapping: time spent waiting for the back end before
+  // tracking, deterministic mode only, or the whole local mapping when it is synchronous).
   double extract_ms = 0, track_ms = 0, local_map_ms = 0, keyframe_ms = 0, mapping_ms = 0,
          total_ms = 0;
 };
@@ -86,13 +95,23 @@ class SparseSlam {
   size_t NumKeyFrames() const;
   size_t NumMapPoints() const;
   LocalMappingStats MappingStats() const { return local_mapping_->Stats(); }
+  // Receives every keyframe local mapping has finished (the loop closer gets them too).
   void SetKeyFrameObserver(LocalMapping::KeyFrameObserver observer);
+  // Receives each accepted loop (from the loop-closing or global-BA thread).
+  void SetLoopObserver(LoopClosing::Observer observer);
+  std::vector<LoopRecord> Loops() const { return loop_closing_->Loops(); }
+  LoopClosingStats LoopStats() const { return loop_closing_->Stats(); }
 
   const OrbExtractor& extractor() const { return *extractor_; }
   const Calibration& calibration() const { return *calib_; }
   Map& map() { return *map_; }
 
  private:
+  // Deterministic mode: blocks until the back end (local mapping) is idle.
+  // Also waits for the loop closer, and merges a pending global BA once `index` is far enough
+  // past its loop.
+  void WaitForBackEnd(size_t index);
+
   SparseSlamOptions options_;
   std::unique_ptr<OrbExtractor> extractor_;
   std::shared_ptr<const Calibration> calib_;
@@ -100,6 +119,9 @@ class SparseSlam {
   std::unique_ptr<Map> map_;
   std::unique_ptr<KeyFrameDatabase> database_;
   std::unique_ptr<LocalMapping> local_mapping_;  // after map_: its thread stops first
+  std::unique_ptr<LoopClosing> loop_closing_;
+  mutable std::mutex observer_mutex_;
+  LocalMapping::KeyFrameObserver keyframe_observer_;
   std::unique_ptr<Tracking> tracking_;
   std::optional<double> last_timestamp_;
 };

@@ -73,8 +73,7 @@ TEST(SparseSlam, TumFr1XyzTracksEveryFrame) {
   const auto path = testing::SharedData(kTum);
   HSDSLAM_REQUIRE_DATA(path);
   const auto seq = io::OpenSequence(path);
-  SparseSlamOptions o;
-  o.deterministic = true;
+  SparseSlamOptions o;  // deterministic by default
   const RunResult r = RunSlam(*seq, 37, o, TrainVocabulary(*seq, 20, o));
   ASSERT_EQ(r.frames.size(), 37u);
   for (const auto& f : r.frames) {
@@ -94,8 +93,7 @@ TEST(SparseSlam, DeterministicModeIsReproducible) {
   const auto path = testing::SharedData(kTum);
   HSDSLAM_REQUIRE_DATA(path);
   const auto seq = io::OpenSequence(path);
-  SparseSlamOptions o;
-  o.deterministic = true;
+  SparseSlamOptions o;  // deterministic by default
   const auto vocab = TrainVocabulary(*seq, 10, o);
   const RunResult a = RunSlam(*seq, 25, o, vocab);
   const RunResult b = RunSlam(*seq, 25, o, vocab);
@@ -111,8 +109,7 @@ TEST(SparseSlam, SevenScenesPrefix) {
   const auto path = testing::SharedData(kSevenScenes);
   HSDSLAM_REQUIRE_DATA(path);
   const auto seq = io::OpenSequence(path);
-  SparseSlamOptions o;
-  o.deterministic = true;
+  SparseSlamOptions o;  // deterministic by default
   const RunResult r = RunSlam(*seq, 120, o, TrainVocabulary(*seq, 20, o));
   for (const auto& f : r.frames) EXPECT_EQ(f.state, TrackingState::kOk) << "frame " << f.index;
   EXPECT_EQ(r.trajectory.size(), 120u);
@@ -125,8 +122,7 @@ TEST(SparseSlam, BadInputDegradesGracefully) {
   const auto path = testing::SharedData(kTum);
   HSDSLAM_REQUIRE_DATA(path);
   const auto seq = io::OpenSequence(path);
-  SparseSlamOptions o;
-  o.deterministic = true;
+  SparseSlamOptions o;  // deterministic by default
   SparseSlam slam(seq->Camera(), seq->Baseline(), TrainVocabulary(*seq, 10, o), o);
   std::vector<FrameResult> results;
   double last_t = 0;
@@ -163,11 +159,31 @@ TEST(SparseSlam, BadInputDegradesGracefully) {
                std::invalid_argument);
 }
 
-TEST(SparseSlam, ThreadedLocalMappingTracks) {
+// The default mode runs local mapping in its own thread; the result must not depend on that
+// thread's timing, so it equals a run with local mapping inside the frame loop.
+TEST(SparseSlam, DeterministicModeMatchesSynchronousMapping) {
+  const auto path = testing::SharedData(kTum);
+  HSDSLAM_REQUIRE_DATA(path);
+  const auto seq = io::OpenSequence(path);
+  SparseSlamOptions threaded;
+  SparseSlamOptions synchronous;
+  synchronous.mapping.synchronous = true;
+  const auto vocab = TrainVocabulary(*seq, 10, threaded);
+  const RunResult a = RunSlam(*seq, 25, threaded, vocab);
+  const RunResult b = RunSlam(*seq, 25, synchronous, vocab);
+  ASSERT_EQ(a.trajectory.size(), b.trajectory.size());
+  for (size_t i = 0; i < a.trajectory.size(); ++i) {
+    EXPECT_EQ(a.trajectory[i].T_world_cam.Matrix(), b.trajectory[i].T_world_cam.Matrix()) << i;
+  }
+  ASSERT_EQ(a.keyframes.size(), b.keyframes.size());
+}
+
+TEST(SparseSlam, FreeRunningModeTracks) {
   const auto path = testing::SharedData(kTum);
   HSDSLAM_REQUIRE_DATA(path);
   const auto seq = io::OpenSequence(path);
   SparseSlamOptions o;
+  o.deterministic = false;  // tracking and local mapping race, as in ORB-SLAM
   const RunResult r = RunSlam(*seq, 37, o, TrainVocabulary(*seq, 10, o));
   for (const auto& f : r.frames) EXPECT_EQ(f.state, TrackingState::kOk) << "frame " << f.index;
   EXPECT_LT(r.ate, 0.02);

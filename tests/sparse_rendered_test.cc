@@ -32,7 +32,6 @@ TEST(SparseOnRenderedDrive, ExactDepthKeepsAteBelowHalfAPercentOfThePath) {
   for (size_t i = 0; i < n; ++i) frames.push_back(seq->LoadFrame(i));
 
   sparse::SparseSlamOptions options;
-  options.deterministic = true;  // the same test result on every run
   std::vector<cv::Mat> vocab_images;  // the first frames of the run, as `hsdslam sparse` does
   for (size_t i = 0; i < n && vocab_images.size() < 20; ++i) vocab_images.push_back(frames[i].gray);
   const sparse::OrbExtractor extractor(options.orb);

@@ -36,7 +36,7 @@ struct SparseArgs {
   int features = 0;  // 0: 1000 below 1000 px width, else 2000
   double th_depth = 40.0;
   double baseline = 0.0;  // 0: the sequence's own, else the virtual bf = 40
-  bool deterministic = false;
+  bool free_running = false;
   DepthCliOptions depth;
 };
 
@@ -64,7 +64,7 @@ int RunSparse(const SparseArgs& args) {
       args.features > 0 ? args.features : (camera.width() > 1000 ? 2000 : 1000);
   options.th_depth = args.th_depth;
   options.tracking.fps = seq->RateHz() > 0 ? seq->RateHz() : 30.0;
-  options.deterministic = args.deterministic;
+  options.deterministic = !args.free_running;
   options.Check();
 
   // The vocabulary: the user's file, or trained on the first frames of this run.
@@ -165,7 +165,7 @@ int RunSparse(const SparseArgs& args) {
   summary["frames_with_pose"] = traj.size();
   summary["frames_unreadable"] = unreadable;
   summary["depth_source"] = depth_source->Name();
-  summary["deterministic"] = args.deterministic;
+  summary["deterministic"] = !args.free_running;
   summary["features"] = options.orb.num_features;
   summary["vocabulary"] = {
       {"origin", vocab_origin}, {"words", vocabulary->NumWords()}, {"build_ms", vocab_ms}};
@@ -242,9 +242,9 @@ void AddSparseCommand(CLI::App& app) {
   sub->add_option("--baseline", args->baseline,
                   "Baseline in metres for uR = u - b*fx/d (0: the sequence's, else 40 / fx)")
       ->capture_default_str();
-  sub->add_flag("--deterministic", args->deterministic,
-                "Run local mapping synchronously after each keyframe "
-                "(reproducible output)");
+  sub->add_flag("--free-running", args->free_running,
+                "Let tracking and local mapping race as in ORB-SLAM (a little faster, but the "
+                "output changes from run to run); by default tracking waits for local mapping");
   AddDepthOptions(*sub, args->depth);
   sub->footer(
       "Writes trajectory.tum, trajectory.kitti, keyframes.tum, "
