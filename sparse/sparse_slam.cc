@@ -31,6 +31,7 @@ SparseSlam::SparseSlam(const geometry::PinholeCamera& camera, double baseline,
   local_mapping_ = std::make_unique<LocalMapping>(options_.mapping, *map_, *database_);
   options_.loops.deterministic = options_.deterministic;
   loop_closing_ = std::make_unique<LoopClosing>(options_.loops, *map_, *database_);
+  loop_closing_->SetLocalMapping(local_mapping_.get());
   local_mapping_->SetKeyFrameObserver([this](const std::shared_ptr<KeyFrame>& kf) {
     loop_closing_->InsertKeyFrame(kf);
     LocalMapping::KeyFrameObserver observer;

@@ -1,6 +1,6 @@
 // `hsdslam sparse SEQUENCE --out DIR [--depth SOURCE] [--frames N] [--vocab FILE]`: sparse
-// ORB-SLAM3-style RGB-D tracking and local mapping alone, with trajectories, keyframes, map points,
-// per-frame timing and a summary.
+// ORB-SLAM3-style RGB-D tracking, local mapping and loop closing, with trajectories, keyframes,
+// map points, loops, per-frame timing and a summary.
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
@@ -37,6 +37,7 @@ struct SparseArgs {
   double th_depth = 40.0;
   double baseline = 0.0;  // 0: the sequence's own, else the virtual bf = 40
   bool free_running = false;
+  bool no_loops = false;
   DepthCliOptions depth;
 };
 
@@ -65,6 +66,7 @@ int RunSparse(const SparseArgs& args) {
   options.th_depth = args.th_depth;
   options.tracking.fps = seq->RateHz() > 0 ? seq->RateHz() : 30.0;
   options.deterministic = !args.free_running;
+  options.loops.enabled = !args.no_loops;
   options.Check();
 
   // The vocabulary: the user's file, or trained on the first frames of this run.
@@ -156,6 +158,23 @@ int RunSparse(const SparseArgs& args) {
   io::PointCloud cloud;
   for (const auto& p : slam.MapPointPositions()) cloud.points.push_back(p.cast<float>());
   io::WritePly(out / "map_points.ply", cloud);
+  const std::vector<sparse::LoopRecord> loops = slam.Loops();
+  {
+    std::ofstream f(out / "loops.csv");
+    if (!f) throw io::IoError(out / "loops.csv", "cannot write");
+    f << "frame,keyframe,matched_keyframe,correction_m,correction_deg,matched_frame,matches,"
+         "detect_ms,correct_ms,global_ba_ms,global_ba_merged\n";
+    for (const auto& l : loops) {
+      f << fmt::format("{},{},{},{:.4f},{:.3f},{},{},{:.2f},{:.2f},{:.2f},{}\n", l.frame_index,
+                       l.keyframe_id, l.matched_keyframe_id, l.correction_m, l.correction_deg,
+                       l.matched_frame_index, l.matches, l.detect_ms, l.correct_ms,
+                       l.global_ba_ms, l.global_ba_merged ? 1 : 0);
+      spdlog::info("loop: frame {} (keyframe {}) -> keyframe {} (frame {}): {:.3f} m, {:.2f} deg",
+                   l.frame_index, l.keyframe_id, l.matched_keyframe_id, l.matched_frame_index,
+                   l.correction_m, l.correction_deg);
+    }
+    if (!f) throw io::IoError(out / "loops.csv", "write failed");
+  }
 
   nlohmann::json summary;
   summary["sequence"] = seq->Root().string();
@@ -181,6 +200,34 @@ int RunSparse(const SparseArgs& args) {
                               {"keyframes_culled", ms.keyframes_culled},
                               {"local_ba_runs", ms.local_ba_runs},
                               {"local_ba_aborted", ms.local_ba_aborted}};
+  const sparse::LoopClosingStats ls = slam.LoopStats();
+  nlohmann::json loop_list = nlohmann::json::array();
+  for (const auto& l : loops) {
+    loop_list.push_back({{"frame", l.frame_index},
+                         {"keyframe", l.keyframe_id},
+                         {"matched_keyframe", l.matched_keyframe_id},
+                         {"matched_frame", l.matched_frame_index},
+                         {"correction_m", l.correction_m},
+                         {"correction_deg", l.correction_deg},
+                         {"matches", l.matches},
+                         {"detect_ms", l.detect_ms},
+                         {"correct_ms", l.correct_ms},
+                         {"global_ba_ms", l.global_ba_ms},
+                         {"global_ba_merged", l.global_ba_merged}});
+  }
+  summary["loop_closing"] = {
+      {"enabled", !args.no_loops},
+      {"loops", ls.loops},
+      {"keyframes_queried", ls.keyframes_queried},
+      {"candidates_verified", ls.candidates_verified},
+      {"candidates_rejected", ls.candidates_rejected},
+      {"rejected_implausible", ls.rejected_implausible},
+      {"detect_ms_mean",
+       ls.keyframes_queried > 0 ? ls.detect_ms_total / ls.keyframes_queried : 0.0},
+      {"global_ba_runs", ls.global_ba_runs},
+      {"global_ba_merged", ls.global_ba_merged},
+      {"global_ba_aborted", ls.global_ba_aborted},
+      {"accepted", loop_list}};
   const size_t processed = end - args.first - unreadable;
   summary["tracking_fps"] = track_total_ms > 0 ? 1000.0 * processed / track_total_ms : 0.0;
   summary["wall_s"] = MsSince(t_start) / 1000.0;
@@ -245,10 +292,13 @@ void AddSparseCommand(CLI::App& app) {
   sub->add_flag("--free-running", args->free_running,
                 "Let tracking and local mapping race as in ORB-SLAM (a little faster, but the "
                 "output changes from run to run); by default tracking waits for local mapping");
+  sub->add_flag("--no-loops", args->no_loops,
+                "Disable loop closing (on by default: place recognition, loop correction, "
+                "essential graph and global BA)");
   AddDepthOptions(*sub, args->depth);
   sub->footer(
       "Writes trajectory.tum, trajectory.kitti, keyframes.tum, "
-      "map_points.ply, timing.csv and\n"
+      "map_points.ply, timing.csv, loops.csv and\n"
       "summary.json to --out.\n\n"
       "Example:\n"
       "  hsdslam sparse ../shared/data/7scenes --depth sensor --frames "
