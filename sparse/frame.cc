@@ -8,11 +8,16 @@ namespace hsdslam::sparse {
 
 std::shared_ptr<const Calibration> Calibration::Create(const geometry::PinholeCamera& camera,
                                                        double baseline, double th_depth_factor,
-                                                       const OrbExtractor& extractor) {
+                                                       const OrbExtractor& extractor,
+                                                       double depth_edge_threshold) {
   if (auto why = camera.Validate()) throw std::invalid_argument("sparse: bad camera: " + *why);
   if (!(baseline > 0.0)) throw std::invalid_argument("sparse: baseline must be > 0");
   if (!(th_depth_factor > 0.0)) throw std::invalid_argument("sparse: ThDepth must be > 0");
+  if (!(depth_edge_threshold >= 0.0)) {
+    throw std::invalid_argument("sparse: depth_edge_threshold must be >= 0");
+  }
   auto c = std::make_shared<Calibration>();
+  c->depth_edge_threshold = depth_edge_threshold;
   c->camera = camera;
   c->fx = camera.fx();
   c->fy = camera.fy();
@@ -108,6 +113,29 @@ void Features::ComputeBow(const Vocabulary& vocabulary, int levels_up) {
   has_bow = true;
 }
 
+// FAST corners sit on silhouettes, and the depth read there is as often the background's as the
+// object's: on rendered drives that made every tracked motion ~1 % too long. On a plane inverse
+// depth is affine in the pixel coordinates, so its second difference along the four directions
+// through the pixel is zero; a jump or a hole within `step` pixels makes it large.
+bool IsDepthEdge(const cv::Mat& depth, int u, int v, int step, double threshold) {
+  const auto inv = [&](int uu, int vv) {
+    uu = std::clamp(uu, 0, depth.cols - 1);
+    vv = std::clamp(vv, 0, depth.rows - 1);
+    const float d = depth.at<float>(vv, uu);
+    return std::isfinite(d) && d > 0.0f ? 1.0 / d : -1.0;
+  };
+  const double c = inv(u, v);
+  if (c <= 0) return true;
+  constexpr int kDirs[4][2] = {{1, 0}, {0, 1}, {1, 1}, {1, -1}};
+  for (const auto& dir : kDirs) {
+    const double a = inv(u - step * dir[0], v - step * dir[1]);
+    const double b = inv(u + step * dir[0], v + step * dir[1]);
+    if (a <= 0 || b <= 0) return true;
+    if (std::abs(a + b - 2.0 * c) > threshold * c) return true;
+  }
+  return false;
+}
+
 std::shared_ptr<Features> ExtractFeatures(const cv::Mat& gray, const cv::Mat& depth,
                                           const OrbExtractor& extractor,
                                           std::shared_ptr<const Calibration> calib,
@@ -152,6 +180,13 @@ std::shared_ptr<Features> ExtractFeatures(const cv::Mat& gray, const cv::Mat& de
       const int v = static_cast<int>(std::lround(f->keys[i].pt.y));
       if (u < 0 || v < 0 || u >= depth.cols || v >= depth.rows) continue;
       const float d = depth.at<float>(v, u);
+      // A keypoint of pyramid level l is only located to about scale^l pixels.
+      const int step = std::max(
+          1, static_cast<int>(std::lround(c.scale_factors[static_cast<size_t>(
+                 std::clamp(f->keys[i].octave, 0, c.num_levels - 1))])));
+      if (c.depth_edge_threshold > 0 && IsDepthEdge(depth, u, v, step, c.depth_edge_threshold)) {
+        continue;
+      }
       if (std::isfinite(d) && d > 0.0f) {
         f->depth[i] = d;
         f->u_right[i] = static_cast<float>(f->keys_un[i].pt.x - c.bf / d);

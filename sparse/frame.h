@@ -32,6 +32,9 @@ struct Calibration {
   double baseline = 0;  // metres (virtual for RGB-D)
   double bf = 0;        // baseline * fx
   double th_depth = 0;  // close/far split in metres (ThDepth * baseline)
+  // Keypoint depth is dropped where the 3x3 inverse depth around it is not locally planar by more
+  // than this fraction (0: keep all); see DepthEdgeThreshold in SparseSlamOptions.
+  double depth_edge_threshold = 0;
   // Bounds of the undistorted image.
   double min_x = 0, max_x = 0, min_y = 0, max_y = 0;
   double grid_inv_width = 0, grid_inv_height = 0;
@@ -43,7 +46,8 @@ struct Calibration {
   // th_depth_factor is ORB-SLAM's ThDepth (a multiple of the baseline).
   static std::shared_ptr<const Calibration> Create(const geometry::PinholeCamera& camera,
                                                    double baseline, double th_depth_factor,
-                                                   const OrbExtractor& extractor);
+                                                   const OrbExtractor& extractor,
+                                                   double depth_edge_threshold = 0.0);
   bool InImage(double u, double v) const {
     return u >= min_x && u < max_x && v >= min_y && v < max_y;
   }

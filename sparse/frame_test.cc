@@ -103,6 +103,49 @@ TEST(Frame, DepthIsReadAtTheDistortedPixel) {
   EXPECT_GT(moved, 10);
 }
 
+// A plane (inverse depth affine in the pixel) keeps its depth everywhere; next to a jump or a
+// hole a keypoint's depth is dropped when depth_edge_threshold is set, and kept when it is 0.
+TEST(Frame, DepthEdgesAndHolesDropTheKeypointDepth) {
+  const OrbExtractor extractor{OrbExtractorOptions{}};
+  const geometry::PinholeCamera cam(640, 480, 500, 500, 320, 240);
+  cv::Mat depth(480, 640, CV_32FC1);
+  for (int v = 0; v < 480; ++v) {
+    for (int u = 0; u < 640; ++u) {
+      const float d = 1.0f / (0.2f + 0.0005f * u + 0.0003f * v);  // a slanted plane
+      depth.at<float>(v, u) = u >= 320 ? 2.0f * d : d;            // behind it from u = 320
+    }
+  }
+  for (int v = 0; v < 480; ++v) depth.at<float>(v, 100) = 0.0f;  // a column of holes
+  const cv::Mat image = TexturedImage(640, 480, 9);
+  for (const double threshold : {0.0, 0.03}) {
+    const auto calib = Calibration::Create(cam, 0.08, 40, extractor, threshold);
+    const auto f = ExtractFeatures(image, depth, extractor, calib, nullptr);
+    ASSERT_GT(f->N(), 300u);
+    int dropped = 0;
+    for (size_t i = 0; i < f->N(); ++i) {
+      const int u = static_cast<int>(std::lround(f->keys[i].pt.x));
+      const int v = static_cast<int>(std::lround(f->keys[i].pt.y));
+      const float d = depth.at<float>(v, u);
+      const bool touches = u == 319 || u == 320 || std::abs(u - 100) <= 1;
+      const int dist = std::min(std::abs(u - 320), std::abs(u - 100));
+      if (touches) {
+        if (threshold > 0 || d == 0.0f) {
+          EXPECT_LT(f->depth[i], 0) << u << "," << v;
+        } else {
+          EXPECT_FLOAT_EQ(f->depth[i], d);
+        }
+      } else if (dist > 5) {  // farther than the step of the coarsest level
+        EXPECT_FLOAT_EQ(f->depth[i], d) << u << "," << v;
+      }
+      if (f->depth[i] < 0) ++dropped;
+    }
+    if (threshold > 0) {
+      EXPECT_GT(dropped, 0);
+    }
+  }
+  EXPECT_THROW(Calibration::Create(cam, 0.08, 40, extractor, -1.0), std::invalid_argument);
+}
+
 TEST(Frame, WrongSizeDepthIsIgnoredWithAWarning) {
   const OrbExtractor extractor{OrbExtractorOptions{}};
   const auto calib = testing::TestCalibration();

@@ -33,6 +33,12 @@ struct SparseSlamOptions {
   // For cameras without a baseline (RGB-D): the virtual bf = b * fx in pixel-metres, 40 as in
   // ORB-SLAM's TUM configs (b = 0.0773 m at TUM's fx).
   double virtual_bf = 40.0;
+  // A keypoint whose depth neighbourhood is not locally planar (relative second difference of
+  // inverse depth above this; jumps and holes) gets no depth and is treated as monocular: corners
+  // on silhouettes read the background's depth half of the time. 0 keeps every depth (ORB-SLAM,
+  // and the default: on rendered drives 0.03 reduced the ~1 % scale bias but not the error of
+  // every sequence, and 7-Scenes lost 1 mm of ATE; docs/BENCHMARKS.md).
+  double depth_edge_threshold = 0.0;
   // The same input gives the same output: local mapping still runs in its own thread, overlapping
   // the next frame's feature extraction (and whatever the caller does between frames, e.g. depth
   // inference), but tracking waits until it is idle before touching the map. false is ORB-SLAM's

@@ -35,6 +35,7 @@ struct SparseArgs {
   size_t vocab_frames = 20;
   int features = 0;  // 0: 1000 below 1000 px width, else 2000
   double th_depth = 40.0;
+  double depth_edge = 0.0;
   double baseline = 0.0;  // 0: the sequence's own, else the virtual bf = 40
   bool free_running = false;
   bool no_loops = false;
@@ -64,6 +65,7 @@ int RunSparse(const SparseArgs& args) {
   options.orb.num_features =
       args.features > 0 ? args.features : (camera.width() > 1000 ? 2000 : 1000);
   options.th_depth = args.th_depth;
+  options.depth_edge_threshold = args.depth_edge;
   options.tracking.fps = seq->RateHz() > 0 ? seq->RateHz() : 30.0;
   options.deterministic = !args.free_running;
   options.loops.enabled = !args.no_loops;
@@ -282,6 +284,10 @@ void AddSparseCommand(CLI::App& app) {
   sub->add_option("--features", args->features,
                   "ORB features per frame (0: 1000, or 2000 for images wider "
                   "than 1000 px)")
+      ->capture_default_str();
+  sub->add_option("--depth-edge", args->depth_edge,
+                  "Drop keypoint depth where inverse depth around it is not locally planar by "
+                  "more than this fraction (silhouettes, holes; 0 keeps all)")
       ->capture_default_str();
   sub->add_option("--th-depth", args->th_depth,
                   "Close/far split as a multiple of the baseline (ORB-SLAM ThDepth)")
