@@ -1,6 +1,7 @@
 #include "dense/dense_slam.h"
 
 #include <chrono>
+#include <cstring>
 #include <stdexcept>
 
 namespace hsdslam::dense {
@@ -8,6 +9,16 @@ namespace {
 
 double MsSince(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+}
+
+// Bitwise equality (NaN-safe, unlike a norm of the difference).
+bool SameBits(const cv::Mat& a, const cv::Mat& b) {
+  if (a.empty() || a.size() != b.size() || a.type() != b.type()) return false;
+  const size_t row_bytes = a.cols * a.elemSize();
+  for (int y = 0; y < a.rows; ++y) {
+    if (std::memcmp(a.ptr(y), b.ptr(y), row_bytes) != 0) return false;
+  }
+  return true;
 }
 
 }  // namespace
@@ -22,6 +33,14 @@ void DenseSlamOptions::Check() const {
   }
   if (!(stable_tracking_coverage >= 0.0f && stable_tracking_coverage <= 1.0f)) {
     throw std::invalid_argument("DenseSlamOptions: stable_tracking_coverage must be in [0, 1]");
+  }
+  if (!(bootstrap_forward_step_m > 0.0f) || bootstrap_forward_steps < 0 ||
+      bootstrap_forward_steps > 50) {
+    throw std::invalid_argument(
+        "DenseSlamOptions: bootstrap_forward_step_m > 0 and bootstrap_forward_steps in 0..50");
+  }
+  if (max_frames_extrapolated < 0) {
+    throw std::invalid_argument("DenseSlamOptions: max_frames_extrapolated must be >= 0");
   }
 }
 
@@ -53,10 +72,79 @@ ModelPrediction DenseSlam::PredictForTracking(const geometry::SE3& T_world_cam) 
   return Predict(map_, camera_, T_world_cam, frame_, po);
 }
 
+geometry::SE3 DenseSlam::PredictedPose(const std::optional<geometry::SE3>& T_world_init) const {
+  if (T_world_init) return *T_world_init;
+  geometry::SE3 guess = T_world_last_;
+  const int gap = frame_ - last_tracked_frame_;
+  if (UseVelocity()) {
+    for (int k = 0; k < gap; ++k) guess = guess * *velocity_;
+  }
+  return guess;
+}
+
+bool DenseSlam::UseVelocity() const {
+  return options_.constant_velocity_prior && velocity_.has_value() &&
+         frame_ - last_tracked_frame_ - 1 <= options_.max_frames_extrapolated;
+}
+
+TrackingResult DenseSlam::TrackWithFallbacks(const InputFrame& input,
+                                             const std::optional<geometry::SE3>& T_world_init,
+                                             std::string* init) const {
+  auto track = [&](const geometry::SE3& guess) {
+    return tracker_.Track(input, last_prediction_, T_world_last_, guess, camera_);
+  };
+  if (T_world_init) {
+    *init = "caller";
+    return track(*T_world_init);
+  }
+  const bool use_velocity = UseVelocity();
+  TrackingResult first;
+  if (use_velocity) {
+    first = track(PredictedPose(std::nullopt));
+    *init = "velocity";
+    if (first.ok || !options_.retry_from_previous_pose) return first;
+  }
+  TrackingResult still = track(T_world_last_);
+  if (still.ok) {
+    *init = "previous";
+    return still;
+  }
+  if (!use_velocity) first = still;
+  if (options_.constant_velocity_prior && !use_velocity && options_.bootstrap_forward_steps > 0) {
+    // No motion known: a small search over forward/backward motion along the optical axis (the
+    // dominant motion of a car or a walking person); coarse multi-hypothesis start as in DSO.
+    std::optional<TrackingResult> best;
+    for (int k = 1; k <= options_.bootstrap_forward_steps; ++k) {
+      for (int sign : {1, -1}) {
+        const geometry::Vec3 t(0.0, 0.0, sign * k * options_.bootstrap_forward_step_m);
+        const TrackingResult r = track(T_world_last_ * geometry::SE3(geometry::SO3(), t));
+        if (r.ok && (!best || r.icp_inliers > best->icp_inliers)) best = r;
+      }
+    }
+    if (best) {
+      *init = "bootstrap";
+      return *best;
+    }
+  }
+  init->clear();
+  return first;
+}
+
 DenseFrameResult DenseSlam::Process(const cv::Mat& image, const cv::Mat& depth,
                                     const std::optional<geometry::SE3>& T_world_init) {
   DenseFrameResult res;
   res.frame = frame_;
+  if (options_.skip_repeated_depth && map_.size() > 0 && SameBits(depth, last_depth_)) {
+    res.repeated_depth = true;
+    res.T_world_cam = PredictedPose(T_world_init);
+    res.failure =
+        "depth identical to the previous frame (repeated sensor frame): pose predicted, "
+        "not tracked or fused";
+    res.surfels = map_.size();
+    ++frame_;
+    return res;
+  }
+  last_depth_ = depth.clone();
   auto t0 = std::chrono::steady_clock::now();
   const InputFrame input = Preprocess(image, depth, camera_, options_.preprocess);
   res.ms_preprocess = MsSince(t0);
@@ -69,7 +157,7 @@ DenseFrameResult DenseSlam::Process(const cv::Mat& image, const cv::Mat& depth,
     if (!res.tracked) res.failure = "no valid depth to start the map";
   } else {
     t0 = std::chrono::steady_clock::now();
-    res.tracking = tracker_.Track(input, last_prediction_, T_world_last_, guess, camera_);
+    res.tracking = TrackWithFallbacks(input, T_world_init, &res.init);
     res.ms_tracking = MsSince(t0);
     res.tracked = res.tracking.ok;
     res.failure = res.tracking.failure;
@@ -89,6 +177,13 @@ DenseFrameResult DenseSlam::Process(const cv::Mat& image, const cv::Mat& depth,
     res.ms_fusion = MsSince(t0);
     res.fused = true;
     ++fused_frames_;
+    if (last_tracked_frame_ >= 0) {
+      // Per-frame motion; spread evenly over the frames that failed in between.
+      const geometry::SE3 step = T_world_last_.Inverse() * res.T_world_cam;
+      const int gap = frame_ - last_tracked_frame_;
+      velocity_ = gap == 1 ? step : geometry::SE3::Exp(step.Log() / gap);
+    }
+    last_tracked_frame_ = frame_;
     T_world_last_ = res.T_world_cam;
     t0 = std::chrono::steady_clock::now();
     last_prediction_ = PredictForTracking(T_world_last_);

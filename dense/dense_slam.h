@@ -27,6 +27,25 @@ struct DenseSlamOptions {
   // Track against stable surfels only (EF) while they cover at least this fraction of the image;
   // below it (the start, newly seen areas) all active surfels are used (0 = always all).
   float stable_tracking_coverage = 0.5f;
+  // Initial pose of tracking when the caller gives none: the last tracked pose times the last
+  // inter-frame motion (constant velocity). ElasticFusion starts from the previous pose, which
+  // only works while the motion between frames is inside the ICP gates (hand-held, 30 Hz); a car
+  // moves about 1.3 m per KITTI frame. Off = track from the previous pose.
+  bool constant_velocity_prior = true;
+  // When tracking from the prior fails, try again from the previous pose (zero motion).
+  bool retry_from_previous_pose = true;
+  // While no motion is known (the second frame, or once the prior was dropped) and tracking
+  // from the previous pose fails, try these translations along the camera's optical axis
+  // (+-k * step, k = 1..steps) and keep the hypothesis that tracks with the most ICP inliers.
+  // 0 = off.
+  float bootstrap_forward_step_m = 0.5f;
+  int bootstrap_forward_steps = 6;
+  // The motion prior is dropped after this many consecutive failed frames (it is stale).
+  int max_frames_extrapolated = 5;
+  // A depth image bit-identical to the previous one is a repeated sensor frame (59 of the 600
+  // 7-Scenes frames, while the camera moves): tracking it would pull the pose back to the last one.
+  // Such a frame gets the predicted pose and is neither tracked nor fused.
+  bool skip_repeated_depth = true;
   void Check() const;
 };
 
@@ -36,6 +55,10 @@ struct DenseFrameResult {
   bool tracked = false;  // tracking succeeded (always true for the first frame)
   bool fused = false;
   std::string failure;
+  // Which initial pose tracking converged from: "caller", "velocity", "previous",
+  // "bootstrap" (a forward hypothesis), or empty (first frame / failed).
+  std::string init;
+  bool repeated_depth = false;  // skipped: the same depth as the previous frame
   TrackingResult tracking;
   FusionStats fusion;
   double ms_preprocess = 0, ms_tracking = 0, ms_fusion = 0, ms_prediction = 0;
@@ -48,8 +71,8 @@ class DenseSlam {
   DenseSlam(const geometry::PinholeCamera& camera, DenseSlamOptions options = {});
 
   // `image` CV_8UC3 BGR or CV_8UC1; `depth` CV_32F metres (0 invalid). Without an initial pose
-  // tracking starts from the previous pose. The first frame is placed at the initial pose
-  // (identity by default) and defines the map.
+  // tracking starts from the constant-velocity prediction (see the options for the fall-backs).
+  // The first frame is placed at the initial pose (identity by default) and defines the map.
   DenseFrameResult Process(const cv::Mat& image, const cv::Mat& depth,
                            const std::optional<geometry::SE3>& T_world_init = std::nullopt);
 
@@ -60,6 +83,13 @@ class DenseSlam {
 
  private:
   ModelPrediction PredictForTracking(const geometry::SE3& T_world_cam) const;
+  bool UseVelocity() const;
+  // The caller's pose, else the constant-velocity prediction (or the last pose without one).
+  geometry::SE3 PredictedPose(const std::optional<geometry::SE3>& T_world_init) const;
+  // Tracks from the caller's pose, or from the motion prior with the fall-backs of the options.
+  TrackingResult TrackWithFallbacks(const InputFrame& input,
+                                    const std::optional<geometry::SE3>& T_world_init,
+                                    std::string* init) const;
 
   geometry::PinholeCamera camera_;
   DenseSlamOptions options_;
@@ -68,6 +98,10 @@ class DenseSlam {
   int frame_ = 0;
   int fused_frames_ = 0;
   geometry::SE3 T_world_last_;  // pose of the last successfully tracked frame
+  int last_tracked_frame_ = -1;
+  // Motion of one frame, T_last_next in the last camera's frame, while known.
+  std::optional<geometry::SE3> velocity_;
+  cv::Mat last_depth_;               // the previous input depth, to spot repeated frames
   ModelPrediction last_prediction_;  // rendered at T_world_last_ after its fusion
 };
 

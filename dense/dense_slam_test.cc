@@ -38,6 +38,12 @@ TEST(DenseSlam, OptionsCheckCoversEveryPart) {
   o = {};
   o.map.c_stable = 0;
   EXPECT_THROW(o.Check(), std::invalid_argument);
+  o = {};
+  o.bootstrap_forward_step_m = 0;
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+  o = {};
+  o.max_frames_extrapolated = -1;
+  EXPECT_THROW(o.Check(), std::invalid_argument);
   geometry::Distortion dist;
   dist.k1 = 0.2;
   EXPECT_THROW(DenseSlam(geometry::PinholeCamera(64, 48, 50, 50, 32, 24, dist)),
@@ -78,6 +84,114 @@ TEST(DenseSlam, TracksSyntheticSequenceAndNeverFusesFailedFrames) {
   EXPECT_LT(max_err, 0.002);
   std::printf("synthetic 12 frames: max position error %.2f mm, %zu surfels\n", 1e3 * max_err,
               slam.map().size());
+}
+
+// The prior: frames after the second start from the constant-velocity prediction; a repeated
+// depth image gets the predicted pose and is neither tracked nor fused.
+TEST(DenseSlam, VelocityPriorAndRepeatedDepthFrames) {
+  testing::BoxRoom room;
+  const geometry::PinholeCamera cam(160, 120, 80, 80, 79.5, 59.5);
+  DenseSlamOptions opts;
+  opts.preprocess.bilateral_radius = 0;
+  DenseSlam slam(cam, opts);
+  cv::Mat depth, bgr, last_depth;
+  for (int k = 0; k < 6; ++k) {
+    room.Render(cam, PathPose(k), &depth, &bgr);
+    if (k == 3) depth = last_depth.clone();  // the sensor repeated frame 2's depth
+    const size_t before = slam.map().size();
+    const DenseFrameResult r = slam.Process(bgr, depth);
+    if (k == 0) {
+      EXPECT_TRUE(r.init.empty());
+    } else if (k == 1) {
+      EXPECT_EQ(r.init, "previous");
+    } else if (k == 3) {
+      EXPECT_TRUE(r.repeated_depth);
+      EXPECT_FALSE(r.tracked);
+      EXPECT_FALSE(r.fused);
+      EXPECT_EQ(slam.map().size(), before);
+      // Predicted from frames 1 and 2: PathPose moves almost uniformly.
+      const SE3 err = PathPose(k).Inverse() * r.T_world_cam;
+      EXPECT_LT(err.Translation().norm(), 0.003);
+      EXPECT_LT(err.Rotation().AngleRad(), 0.002);
+    } else {
+      EXPECT_EQ(r.init, "velocity") << k;
+    }
+    if (k != 3) {
+      ASSERT_TRUE(r.tracked) << k << ": " << r.failure;
+      EXPECT_FALSE(r.repeated_depth);
+      EXPECT_LT((PathPose(k).Inverse() * r.T_world_cam).Translation().norm(), 0.002) << k;
+    }
+    last_depth = depth.clone();
+  }
+  // Off: the repeated depth is tracked (and pulls the pose towards the previous one).
+  opts.skip_repeated_depth = false;
+  DenseSlam plain(cam, opts);
+  for (int k = 0; k < 4; ++k) {
+    room.Render(cam, PathPose(k), &depth, &bgr);
+    if (k == 3) depth = last_depth.clone();
+    const DenseFrameResult r = plain.Process(bgr, depth);
+    EXPECT_FALSE(r.repeated_depth);
+    EXPECT_TRUE(r.tracked) << k;
+    last_depth = depth.clone();
+  }
+}
+
+// At driving speed without a known motion: the forward hypotheses find a 1.2 m step along the
+// optical axis that tracking from the previous pose cannot.
+TEST(DenseSlam, ForwardBootstrapFindsALargeFirstStep) {
+  testing::BoxRoom room;
+  room.half = {4.0, 3.0, 12.0};
+  const geometry::PinholeCamera cam(320, 240, 160, 160, 159.5, 119.5);
+  const SE3 T0(SO3(), Vec3(0.3, 0.2, -6.0));
+  const SE3 T1 = T0 * SE3(SO3::Exp(Vec3(0.0, 0.01, 0.0)), Vec3(0.02, 0.0, 1.2));
+  cv::Mat d0, c0, d1, c1;
+  room.Render(cam, T0, &d0, &c0);
+  room.Render(cam, T1, &d1, &c1);
+  DenseSlamOptions opts;
+  opts.preprocess.bilateral_radius = 0;
+  opts.tracker.icp_max_dist_rel = 0.05f;
+  // +-0.5..1.5 m is enough for this step; fewer hypotheses keep the sanitizer build fast.
+  if (hsdslam::testing::kSanitizerBuild) opts.bootstrap_forward_steps = 3;
+  DenseSlam slam(cam, opts);
+  ASSERT_TRUE(slam.Process(c0, d0, T0).tracked);
+  const DenseFrameResult r = slam.Process(c1, d1);
+  ASSERT_TRUE(r.tracked) << r.failure;
+  EXPECT_EQ(r.init, "bootstrap");
+  EXPECT_LT((T1.Inverse() * r.T_world_cam).Translation().norm(), 0.005);
+
+  opts.bootstrap_forward_steps = 0;
+  DenseSlam no_search(cam, opts);
+  ASSERT_TRUE(no_search.Process(c0, d0, T0).tracked);
+  const DenseFrameResult plain = no_search.Process(c1, d1);
+  EXPECT_TRUE(!plain.tracked || (T1.Inverse() * plain.T_world_cam).Translation().norm() > 0.1);
+}
+
+// A patch of depth 6 cm too far (inside the 10 cm ICP gate) pulls the least-squares pose; the
+// Huber-weighted ICP rows (TrackerOptions::icp_huber_m) mostly ignore it.
+TEST(DenseSlam, HuberIcpResistsOutliersInsideTheGate) {
+  testing::BoxRoom room;
+  const geometry::PinholeCamera cam(320, 240, 160, 160, 159.5, 119.5);
+  cv::Mat d0, c0, d1, c1;
+  room.Render(cam, PathPose(0), &d0, &c0);
+  room.Render(cam, PathPose(1), &d1, &c1);
+  d1(cv::Rect(40, 20, 100, 80)) += 0.06f;
+  auto error = [&](float huber) {
+    DenseSlamOptions opts;
+    opts.preprocess.bilateral_radius = 0;
+    opts.tracker.w_rgb = 0.0f;
+    opts.tracker.icp_huber_m = huber;
+    DenseSlam slam(cam, opts);
+    EXPECT_TRUE(slam.Process(c0, d0).tracked);
+    const DenseFrameResult r = slam.Process(c1, d1);
+    EXPECT_TRUE(r.tracked) << r.failure;
+    return (PathPose(1).Inverse() * r.T_world_cam).Translation().norm();
+  };
+  const double ls = error(0.0f), huber = error(0.005f);
+  std::printf("outlier patch: least squares %.2f mm, Huber 5 mm %.2f mm\n", 1e3 * ls, 1e3 * huber);
+  EXPECT_LT(huber, 0.5 * ls);
+  TrackerOptions bad;
+  bad.icp_huber_m = -1.0f;
+  EXPECT_THROW(bad.Check(), std::invalid_argument);
 }
 
 TEST(DenseSlam, SameInputGivesSameOutput) {

@@ -1,6 +1,7 @@
 #include "dense/frame_to_model_tracker.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 #include <stdexcept>
@@ -8,9 +9,7 @@
 
 #include <Eigen/Cholesky>
 #include <Eigen/Dense>
-#include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
-#include <tbb/parallel_reduce.h>
 
 namespace hsdslam::dense {
 namespace {
@@ -26,25 +25,61 @@ struct Level {
   cv::Mat model_vertex, model_normal, model_intensity, model_gx, model_gy;
 };
 
-// Sums of one Gauss-Newton evaluation; combined in a fixed order for determinism.
+// Model intensity and its gradients interleaved: one bilinear fetch serves all three. Any NaN
+// means no sample.
+struct PhotoTap {
+  float i, gx, gy;
+};
+
+// Plain views of one level's maps for the Gauss-Newton inner loop (all continuous CV_32F).
+struct LevelView {
+  int w = 0, h = 0;
+  const float* live_vertex = nullptr;  // 3 per pixel
+  const float* live_normal = nullptr;  // 3 per pixel
+  const float* live_intensity = nullptr;
+  const float* model_vertex = nullptr;  // 3 per pixel
+  const float* model_normal = nullptr;  // 3 per pixel
+  std::vector<PhotoTap> photo;          // w * h
+};
+
+// Sums of one Gauss-Newton evaluation: the upper triangle of J^T W J, J^T W r and statistics.
 struct Accum {
-  Mat6 H = Mat6::Zero();
-  Vec6 g = Vec6::Zero();
+  std::array<double, 21> H{};
+  std::array<double, 6> g{};
   double icp_sq = 0.0, rgb_sq = 0.0, cost = 0.0;
   int n_icp = 0, n_rgb = 0;
+  // Adds the partial sums of one image row: rows(0:6, 0:6) = J^T W J, rows(0:6, 6) = J^T W r.
+  void AddRows(const Eigen::Matrix<float, 8, 8>& rows) {
+    int k = 0;
+    for (int i = 0; i < 6; ++i) {
+      for (int j = i; j < 6; ++j) H[k++] += rows(i, j);
+      g[i] += rows(i, 6);
+    }
+  }
   void Add(const Accum& o) {
-    H += o.H;
-    g += o.g;
+    for (int k = 0; k < 21; ++k) H[k] += o.H[k];
+    for (int k = 0; k < 6; ++k) g[k] += o.g[k];
     icp_sq += o.icp_sq;
     rgb_sq += o.rgb_sq;
     cost += o.cost;
     n_icp += o.n_icp;
     n_rgb += o.n_rgb;
   }
+  Mat6 Hessian() const {
+    Mat6 M;
+    int k = 0;
+    for (int i = 0; i < 6; ++i) {
+      for (int j = i; j < 6; ++j) M(i, j) = M(j, i) = H[k++];
+    }
+    return M;
+  }
+  Vec6 Gradient() const { return Vec6(g.data()); }
 };
 
+// Rows per reduction chunk: fixed, so that the summation order never depends on scheduling.
+constexpr int kChunkRows = 8;
+
 bool Valid(const cv::Vec3f& v) { return !std::isnan(v[2]); }
-Eigen::Vector3d ToEigen(const cv::Vec3f& v) { return {v[0], v[1], v[2]}; }
 
 // Bilinear sample; NaN outside or when a tap is NaN.
 float Sample(const cv::Mat& img, double x, double y) {
@@ -79,16 +114,6 @@ bool PhotometricAt(const Eigen::Vector3d& p, double i_live, const cv::Mat& I, co
   return true;
 }
 
-// Nearest pixel, or false outside.
-bool NearestPixel(const Eigen::Vector3d& p, const geometry::PinholeCamera& cam, int* u, int* v) {
-  const double x = cam.fx() * p.x() / p.z() + cam.cx() + 0.5;
-  const double y = cam.fy() * p.y() / p.z() + cam.cy() + 0.5;
-  if (!(x >= 0.0 && y >= 0.0 && x < cam.width() && y < cam.height())) return false;
-  *u = static_cast<int>(x);
-  *v = static_cast<int>(y);
-  return true;
-}
-
 geometry::PinholeCamera Half(const geometry::PinholeCamera& c) {
   // 2x2 averaging: level pixel x covers level-0 pixels 2x, 2x+1 (centre 2x + 0.5).
   return geometry::PinholeCamera(c.width() / 2, c.height() / 2, c.fx() / 2, c.fy() / 2,
@@ -98,10 +123,12 @@ geometry::PinholeCamera Half(const geometry::PinholeCamera& c) {
 // Mean of the valid (positive) depths of each 2x2 block that agree with the block's nearest.
 cv::Mat HalveDepth(const cv::Mat& d) {
   cv::Mat out(d.rows / 2, d.cols / 2, CV_32F);
-  for (int y = 0; y < out.rows; ++y) {
+  tbb::parallel_for(0, out.rows, [&](int y) {
+    const float* r0 = d.ptr<float>(2 * y);
+    const float* r1 = d.ptr<float>(2 * y + 1);
+    float* o = out.ptr<float>(y);
     for (int x = 0; x < out.cols; ++x) {
-      float vals[4] = {d.at<float>(2 * y, 2 * x), d.at<float>(2 * y, 2 * x + 1),
-                       d.at<float>(2 * y + 1, 2 * x), d.at<float>(2 * y + 1, 2 * x + 1)};
+      const float vals[4] = {r0[2 * x], r0[2 * x + 1], r1[2 * x], r1[2 * x + 1]};
       float near = std::numeric_limits<float>::max();
       for (float v : vals) {
         if (v > 0.0f) near = std::min(near, v);
@@ -114,29 +141,31 @@ cv::Mat HalveDepth(const cv::Mat& d) {
           ++n;
         }
       }
-      out.at<float>(y, x) = n > 0 ? sum / n : 0.0f;
+      o[x] = n > 0 ? sum / n : 0.0f;
     }
-  }
+  });
   return out;
 }
 
 // Mean of the non-NaN values of each 2x2 block.
 cv::Mat HalveNanMean(const cv::Mat& img) {
   cv::Mat out(img.rows / 2, img.cols / 2, CV_32F);
-  for (int y = 0; y < out.rows; ++y) {
+  tbb::parallel_for(0, out.rows, [&](int y) {
+    const float* rows[2] = {img.ptr<float>(2 * y), img.ptr<float>(2 * y + 1)};
+    float* o = out.ptr<float>(y);
     for (int x = 0; x < out.cols; ++x) {
       float sum = 0.0f;
       int n = 0;
       for (int k = 0; k < 4; ++k) {
-        const float v = img.at<float>(2 * y + k / 2, 2 * x + k % 2);
+        const float v = rows[k / 2][2 * x + k % 2];
         if (!std::isnan(v)) {
           sum += v;
           ++n;
         }
       }
-      out.at<float>(y, x) = n > 0 ? sum / n : kNaN;
+      o[x] = n > 0 ? sum / n : kNaN;
     }
-  }
+  });
   return out;
 }
 
@@ -144,18 +173,48 @@ cv::Mat HalveNanMean(const cv::Mat& img) {
 void HalveModel(const cv::Mat& vertex, const cv::Mat& normal, cv::Mat* v_out, cv::Mat* n_out) {
   *v_out = cv::Mat(vertex.rows / 2, vertex.cols / 2, CV_32FC3, cv::Scalar::all(kNaN));
   *n_out = cv::Mat(vertex.rows / 2, vertex.cols / 2, CV_32FC3, cv::Scalar::all(kNaN));
-  for (int y = 0; y < v_out->rows; ++y) {
+  tbb::parallel_for(0, v_out->rows, [&](int y) {
+    cv::Vec3f* vo = v_out->ptr<cv::Vec3f>(y);
+    cv::Vec3f* no = n_out->ptr<cv::Vec3f>(y);
     for (int x = 0; x < v_out->cols; ++x) {
       for (int k = 0; k < 4; ++k) {
         const int yy = 2 * y + k / 2, xx = 2 * x + k % 2;
-        if (Valid(vertex.at<cv::Vec3f>(yy, xx)) && Valid(normal.at<cv::Vec3f>(yy, xx))) {
-          v_out->at<cv::Vec3f>(y, x) = vertex.at<cv::Vec3f>(yy, xx);
-          n_out->at<cv::Vec3f>(y, x) = normal.at<cv::Vec3f>(yy, xx);
+        const cv::Vec3f& vi = vertex.ptr<cv::Vec3f>(yy)[xx];
+        const cv::Vec3f& ni = normal.ptr<cv::Vec3f>(yy)[xx];
+        if (Valid(vi) && Valid(ni)) {
+          vo[x] = vi;
+          no[x] = ni;
           break;
         }
       }
     }
+  });
+}
+
+cv::Mat Continuous(const cv::Mat& m) { return m.isContinuous() ? m : m.clone(); }
+
+LevelView View(Level& lv) {
+  for (cv::Mat* m :
+       {&lv.live_vertex, &lv.live_normal, &lv.live_intensity, &lv.model_vertex, &lv.model_normal}) {
+    *m = Continuous(*m);
   }
+  LevelView p;
+  p.w = lv.camera.width();
+  p.h = lv.camera.height();
+  p.live_vertex = lv.live_vertex.ptr<float>();
+  p.live_normal = lv.live_normal.ptr<float>();
+  p.live_intensity = lv.live_intensity.ptr<float>();
+  p.model_vertex = lv.model_vertex.ptr<float>();
+  p.model_normal = lv.model_normal.ptr<float>();
+  p.photo.resize(static_cast<size_t>(p.w) * p.h);
+  tbb::parallel_for(0, p.h, [&](int y) {
+    const float* mi_row = lv.model_intensity.ptr<float>(y);
+    const float* gx_row = lv.model_gx.ptr<float>(y);
+    const float* gy_row = lv.model_gy.ptr<float>(y);
+    PhotoTap* out = p.photo.data() + static_cast<size_t>(y) * p.w;
+    for (int x = 0; x < p.w; ++x) out[x] = {mi_row[x], gx_row[x], gy_row[x]};
+  });
+  return p;
 }
 
 double Huber(double r, double delta, double* weight) {
@@ -185,12 +244,18 @@ void TrackerOptions::Check() const {
   if (!(icp_max_angle_deg > 0.0f) || icp_max_angle_deg >= 90.0f) {
     throw std::invalid_argument("TrackerOptions: icp_max_angle_deg must be in (0, 90)");
   }
+  if (!(icp_huber_m >= 0.0f)) {
+    throw std::invalid_argument("TrackerOptions: icp_huber_m must be >= 0");
+  }
   if (w_rgb < 0.0f || !(rgb_huber > 0.0f) || !(rgb_max_depth_diff_m > 0.0f)) {
     throw std::invalid_argument(
         "TrackerOptions: w_rgb >= 0, rgb_huber > 0, rgb_max_depth_diff_m > 0 required");
   }
   if (!(min_inlier_fraction >= 0.0f && min_inlier_fraction < 1.0f)) {
     throw std::invalid_argument("TrackerOptions: min_inlier_fraction must be in [0, 1)");
+  }
+  if (!(convergence_eps >= 0.0)) {
+    throw std::invalid_argument("TrackerOptions: convergence_eps must be >= 0");
   }
   if (!(max_icp_rms_m > 0.0f) || !(max_cov_diag > 0.0) || !(max_translation_jump_m > 0.0f) ||
       !(max_rotation_jump_deg > 0.0f)) {
@@ -224,10 +289,10 @@ void ImageGradients(const cv::Mat& I, cv::Mat* gx, cv::Mat* gy) {
     const float* c = I.ptr<float>(y + 1);
     for (int x = 1; x < I.cols - 1; ++x) {
       // NaN taps propagate, which is the intent: no gradient across holes.
-      gx->at<float>(y, x) = ((a[x + 1] - a[x - 1]) + 2 * (b[x + 1] - b[x - 1]) +
-                             (c[x + 1] - c[x - 1])) / 8.0f;
-      gy->at<float>(y, x) = ((c[x - 1] - a[x - 1]) + 2 * (c[x] - a[x]) + (c[x + 1] - a[x + 1])) /
-                            8.0f;
+      gx->at<float>(y, x) =
+          ((a[x + 1] - a[x - 1]) + 2 * (b[x + 1] - b[x - 1]) + (c[x + 1] - c[x - 1])) / 8.0f;
+      gy->at<float>(y, x) =
+          ((c[x - 1] - a[x - 1]) + 2 * (c[x] - a[x]) + (c[x + 1] - a[x + 1])) / 8.0f;
     }
   });
 }
@@ -277,8 +342,7 @@ TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPre
     ComputeVertexNormalMaps(depth_f, lv.camera, &lv.live_vertex, &lv.live_normal);
     if (!o.filtered_live_vertices) {
       depth_raw = HalveDepth(depth_raw);
-      cv::Mat unused;
-      ComputeVertexNormalMaps(depth_raw, lv.camera, &lv.live_vertex, &unused);
+      ComputeVertexMap(depth_raw, lv.camera, &lv.live_vertex);
     }
     lv.live_intensity = HalveNanMean(up.live_intensity);
     HalveModel(up.model_vertex, up.model_normal, &lv.model_vertex, &lv.model_normal);
@@ -286,70 +350,120 @@ TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPre
   }
   for (Level& lv : levels) ImageGradients(lv.model_intensity, &lv.model_gx, &lv.model_gy);
 
+  std::array<LevelView, kLevels> views;
+  for (int l = 0; l < kLevels; ++l) views[l] = View(levels[l]);
+
   const double cos_gate = std::cos(o.icp_max_angle_deg * kDegToRad);
-  auto evaluate = [&](const Level& lv, const geometry::SE3& T) {
-    const Eigen::Matrix3d R = T.RotationMatrix();
-    const Eigen::Vector3d t = T.Translation();
-    const geometry::PinholeCamera& cam = lv.camera;
-    const int w = cam.width(), h = cam.height();
-    auto body = [&](const tbb::blocked_range<int>& rows, Accum acc) {
-      Vec6 J;
-      for (int v = rows.begin(); v < rows.end(); ++v) {
-        const cv::Vec3f* vl_row = lv.live_vertex.ptr<cv::Vec3f>(v);
-        const cv::Vec3f* nl_row = lv.live_normal.ptr<cv::Vec3f>(v);
-        const float* il_row = lv.live_intensity.ptr<float>(v);
+  std::vector<Accum> chunk_sums;
+  auto evaluate = [&](int l, const geometry::SE3& T) {
+    const LevelView& pl = views[l];
+    const geometry::PinholeCamera& cam = levels[l].camera;
+    // Single precision inside the loop: positions to ~1e-7 relative, far below the noise.
+    const Eigen::Matrix3f R = T.RotationMatrix().cast<float>();
+    const Eigen::Vector3f t = T.Translation().cast<float>();
+    const float fx = static_cast<float>(cam.fx()), fy = static_cast<float>(cam.fy());
+    const float cx = static_cast<float>(cam.cx()), cy = static_cast<float>(cam.cy());
+    const int w = pl.w, h = pl.h;
+    const float fw = static_cast<float>(w), fh = static_cast<float>(h);
+    const bool use_rgb = o.w_rgb > 0.0f;
+    const float w_rgb = o.w_rgb, rgb_gate = o.rgb_max_depth_diff_m;
+    const double huber = o.rgb_huber;
+    const float gate_abs = o.icp_max_dist_m, gate_rel = o.icp_max_dist_rel;
+    const float cos_gate_f = static_cast<float>(cos_gate);
+    const float icp_huber = o.icp_huber_m;  // 0 = plain least squares
+    const int chunks = (h + kChunkRows - 1) / kChunkRows;
+    chunk_sums.assign(chunks, Accum{});
+    // Each chunk sums its own rows; the chunk sums are added in order below (deterministic).
+    tbb::parallel_for(0, chunks, [&](int c) {
+      Accum acc;
+      const float r00 = R(0, 0), r01 = R(0, 1), r02 = R(0, 2), r10 = R(1, 0), r11 = R(1, 1);
+      const float r12 = R(1, 2), r20 = R(2, 0), r21 = R(2, 1), r22 = R(2, 2);
+      const float tx = t.x(), ty = t.y(), tz = t.z();
+      const PhotoTap* photo = pl.photo.data();
+      // Rank-one updates of [J r 0]^T [J r 0] in single precision (vectorised), summed over one
+      // image row at a time and then added in double.
+      Eigen::Matrix<float, 8, 8> row_sum;
+      Eigen::Matrix<float, 8, 1> a;
+      for (int v = c * kChunkRows; v < std::min(h, (c + 1) * kChunkRows); ++v) {
+        row_sum.setZero();
+        double icp_sq = 0.0, rgb_sq = 0.0, cost = 0.0;
+        const size_t row = static_cast<size_t>(v) * w;
         for (int u = 0; u < w; ++u) {
-          const cv::Vec3f& vl = vl_row[u];
-          if (!Valid(vl)) continue;
-          const Eigen::Vector3d p = R * ToEigen(vl) + t;
-          if (!(p.z() > 0.0)) continue;
-          int um = 0, vm = 0;
-          if (!NearestPixel(p, cam, &um, &vm)) continue;
-          const cv::Vec3f& vmod = lv.model_vertex.at<cv::Vec3f>(vm, um);
-          if (!Valid(vmod)) continue;
-          const Eigen::Vector3d v_model = ToEigen(vmod);
+          const float* lv = pl.live_vertex + 3 * (row + u);
+          if (std::isnan(lv[2])) continue;
+          const float px = r00 * lv[0] + r01 * lv[1] + r02 * lv[2] + tx;
+          const float py = r10 * lv[0] + r11 * lv[1] + r12 * lv[2] + ty;
+          const float pz = r20 * lv[0] + r21 * lv[1] + r22 * lv[2] + tz;
+          if (!(pz > 1e-6f)) continue;
+          const float iz = 1.0f / pz;
+          const float xf = fx * px * iz + cx, yf = fy * py * iz + cy;
+          // Projective association: the nearest model pixel.
+          const float xn = xf + 0.5f, yn = yf + 0.5f;
+          if (!(xn >= 0.0f && yn >= 0.0f && xn < fw && yn < fh)) continue;
+          const size_t mi =
+              3 * (static_cast<size_t>(static_cast<int>(yn)) * w + static_cast<int>(xn));
+          const float* mv = pl.model_vertex + mi;
+          if (std::isnan(mv[2])) continue;
+          const float* mn = pl.model_normal + mi;
+          const float* ln = pl.live_normal + 3 * (row + u);
+          const float dx = px - mv[0], dy = py - mv[1], dz = pz - mv[2];
           // ICP row: r = n_m . (p - v_m), J = [n_m; p x n_m] (see IcpResidual).
-          const cv::Vec3f& nmod = lv.model_normal.at<cv::Vec3f>(vm, um);
-          if (Valid(nl_row[u]) && Valid(nmod)) {
-            const Eigen::Vector3d n_model = ToEigen(nmod);
-            const double gate = std::max<double>(o.icp_max_dist_m, o.icp_max_dist_rel * p.z());
-            if ((p - v_model).squaredNorm() <= gate * gate &&
-                (R * ToEigen(nl_row[u])).dot(n_model) >= cos_gate) {
-              J.head<3>() = n_model;
-              J.tail<3>() = p.cross(n_model);
-              const double r = n_model.dot(p - v_model);
-              acc.H.selfadjointView<Eigen::Upper>().rankUpdate(J, 1.0);
-              acc.g.noalias() += J * r;
-              acc.icp_sq += r * r;
-              acc.cost += r * r;
-              ++acc.n_icp;
+          if (!std::isnan(ln[2]) && !std::isnan(mn[2])) {
+            const float gate = std::max(gate_abs, gate_rel * pz);
+            if (dx * dx + dy * dy + dz * dz <= gate * gate) {
+              const float nx = r00 * ln[0] + r01 * ln[1] + r02 * ln[2];
+              const float ny = r10 * ln[0] + r11 * ln[1] + r12 * ln[2];
+              const float nz = r20 * ln[0] + r21 * ln[1] + r22 * ln[2];
+              if (nx * mn[0] + ny * mn[1] + nz * mn[2] >= cos_gate_f) {
+                const float r = mn[0] * dx + mn[1] * dy + mn[2] * dz;
+                a << mn[0], mn[1], mn[2], py * mn[2] - pz * mn[1], pz * mn[0] - px * mn[2],
+                    px * mn[1] - py * mn[0], r, 0.0f;
+                // Huber weight (part B, accuracy): sensor-noise tails and edge pixels.
+                const float wi =
+                    icp_huber > 0.0f && std::abs(r) > icp_huber ? icp_huber / std::abs(r) : 1.0f;
+                row_sum.noalias() += (wi * a) * a.transpose();
+                icp_sq += static_cast<double>(r) * r;
+                ++acc.n_icp;
+              }
             }
           }
-          // Photometric row.
-          if (o.w_rgb > 0.0f && std::abs(p.z() - v_model.z()) <= o.rgb_max_depth_diff_m) {
-            double r = 0.0;
-            if (PhotometricAt(p, il_row[u], lv.model_intensity, lv.model_gx, lv.model_gy, cam,
-                              &r, &J)) {
+          // Photometric row (see PhotometricResidual): one bilinear fetch of I, gx, gy.
+          if (use_rgb && std::abs(dz) <= rgb_gate && xf >= 0.0f && yf >= 0.0f && xf <= fw - 1.0f &&
+              yf <= fh - 1.0f) {
+            const int x0 = std::min(static_cast<int>(xf), w - 2);
+            const int y0 = std::min(static_cast<int>(yf), h - 2);
+            const float ax = xf - static_cast<float>(x0), ay = yf - static_cast<float>(y0);
+            const PhotoTap* t0 = photo + static_cast<size_t>(y0) * w + x0;
+            const PhotoTap* t1 = t0 + w;
+            const float w00 = (1 - ay) * (1 - ax), w01 = (1 - ay) * ax;
+            const float w10 = ay * (1 - ax), w11 = ay * ax;
+            const float im = w00 * t0[0].i + w01 * t0[1].i + w10 * t1[0].i + w11 * t1[1].i;
+            const float gx = w00 * t0[0].gx + w01 * t0[1].gx + w10 * t1[0].gx + w11 * t1[1].gx;
+            const float gy = w00 * t0[0].gy + w01 * t0[1].gy + w10 * t1[0].gy + w11 * t1[1].gy;
+            // NaN taps propagate through the weights (even zero ones): no sample across holes.
+            if (!std::isnan(im) && !std::isnan(gx) && !std::isnan(gy)) {
+              const float r = im - pl.live_intensity[row + u];
+              const float jx = gx * fx * iz, jy = gy * fy * iz;
+              const float jz = -(jx * px + jy * py) * iz;  // dr/dp = (jx, jy, jz)
+              a << jx, jy, jz, py * jz - pz * jy, pz * jx - px * jz, px * jy - py * jx, r, 0.0f;
               double wgt = 1.0;
-              acc.cost += o.w_rgb * Huber(r, o.rgb_huber, &wgt);
-              const double s = o.w_rgb * wgt;
-              acc.H.selfadjointView<Eigen::Upper>().rankUpdate(J, s);
-              acc.g.noalias() += s * J * r;
-              acc.rgb_sq += r * r;
+              cost += w_rgb * Huber(r, huber, &wgt);
+              row_sum.noalias() += (w_rgb * static_cast<float>(wgt) * a) * a.transpose();
+              rgb_sq += static_cast<double>(r) * r;
               ++acc.n_rgb;
             }
           }
         }
+        acc.AddRows(row_sum);
+        acc.icp_sq += icp_sq;
+        acc.rgb_sq += rgb_sq;
+        acc.cost += icp_sq + cost;
       }
-      return acc;
-    };
-    // Fixed grain + deterministic reduce: the summation order never depends on scheduling.
-    return tbb::parallel_deterministic_reduce(
-        tbb::blocked_range<int>(0, h, 8), Accum{}, body,
-        [](Accum a, const Accum& b) {
-          a.Add(b);
-          return a;
-        });
+      chunk_sums[c] = acc;
+    });
+    Accum total;
+    for (const Accum& a : chunk_sums) total.Add(a);
+    return total;
   };
 
   const geometry::SE3 T_model_init = T_world_model.Inverse() * T_world_init;
@@ -405,27 +519,38 @@ TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPre
     T = geometry::SE3(Rot, T.Translation());
   }
 
+  // A step below convergence_eps ends the level; at level 0 its evaluation (at the pose before
+  // that tiny step) then also serves the failure checks instead of one more full evaluation.
+  Accum final_acc;
+  bool have_final = false;
   for (int l = kLevels - 1; l >= 0; --l) {
     for (int it = 0; it < o.iterations[l]; ++it) {
-      const Accum acc = evaluate(levels[l], T);
+      const Accum acc = evaluate(l, T);
       if (acc.n_icp + acc.n_rgb < 6) break;
-      const Mat6 Hf = acc.H.selfadjointView<Eigen::Upper>();
-      const Vec6 xi = Hf.ldlt().solve(-acc.g);
+      const Vec6 xi = acc.Hessian().ldlt().solve(-acc.Gradient());
       if (!xi.allFinite()) break;
       T = geometry::SE3::Exp(xi) * T;
+      ++result.iterations;
+      if (xi.norm() < o.convergence_eps) {
+        if (l == 0) {
+          final_acc = acc;
+          have_final = true;
+        }
+        break;
+      }
     }
   }
 
-  const Accum final_acc = evaluate(levels[0], T);
+  if (!have_final) final_acc = evaluate(0, T);
   result.icp_inliers = final_acc.n_icp;
   result.rgb_inliers = final_acc.n_rgb;
   result.icp_rms = final_acc.n_icp > 0 ? std::sqrt(final_acc.icp_sq / final_acc.n_icp) : 0.0;
   result.rgb_rms = final_acc.n_rgb > 0 ? std::sqrt(final_acc.rgb_sq / final_acc.n_rgb) : 0.0;
-  const Mat6 H_final = final_acc.H.selfadjointView<Eigen::Upper>();
+  const Mat6 H_final = final_acc.Hessian();
   Eigen::LDLT<Mat6> ldlt(H_final);
   const Mat6 cov = ldlt.solve(Mat6::Identity());
-  result.max_cov_diag = cov.allFinite() ? cov.diagonal().maxCoeff()
-                                        : std::numeric_limits<double>::infinity();
+  result.max_cov_diag =
+      cov.allFinite() ? cov.diagonal().maxCoeff() : std::numeric_limits<double>::infinity();
   const geometry::SE3 jump = T_model_init.Inverse() * T;
   const geometry::SE3 T_world_cam = T_world_model * T;
 
@@ -435,8 +560,8 @@ TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPre
   } else if (!(result.icp_rms <= o.max_icp_rms_m)) {
     result.failure = "ICP RMS residual too large (" + std::to_string(result.icp_rms) + " m)";
   } else if (!(result.max_cov_diag <= o.max_cov_diag) || ldlt.info() != Eigen::Success) {
-    result.failure = "pose poorly constrained (covariance " + std::to_string(result.max_cov_diag) +
-                     ")";
+    result.failure =
+        "pose poorly constrained (covariance " + std::to_string(result.max_cov_diag) + ")";
   } else if (!(jump.Translation().norm() <= o.max_translation_jump_m) ||
              !(jump.Rotation().AngleRad() <= o.max_rotation_jump_deg * kDegToRad)) {
     result.failure = "pose jumped too far from the initial guess";

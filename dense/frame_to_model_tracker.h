@@ -17,12 +17,24 @@ namespace hsdslam::dense {
 
 struct TrackerOptions {
   std::array<int, 3> iterations{10, 5, 4};  // pyramid level 0 (full) .. 2 (quarter resolution)
-  // ICP association gates; the distance is max(abs, rel * depth) so it can scale outdoors.
+  // A level ends early once a Gauss-Newton step |xi| (metres, radians) is below this; 0 = fixed
+  // count (EF). On 7-Scenes 0-599 1e-3 and 3e-4 gave the same ATE (0.035 m), better than 1e-5
+  // (0.043 m, ~17 of 19 steps per frame) at about a third of the tracking time.
+  double convergence_eps = 1e-3;
+  // ICP association gates; the distance is max(abs, rel * depth) so it can scale outdoors (5 % of
+  // the depth beyond 2 m lets a car's forward motion pull far structure into the gate).
   float icp_max_dist_m = 0.10f;
-  float icp_max_dist_rel = 0.0f;
+  float icp_max_dist_rel = 0.05f;
   float icp_max_angle_deg = 20.0f;
+  // Huber threshold of the point-to-plane rows (metres); 0 = plain least squares (EF). On 7-Scenes
+  // 0-599: 0.0344 m ATE without, 0.0313 m at 0.01, 0.0295 m at 0.005, tracking lost at 0.004.
+  float icp_huber_m = 0.01f;
   // E = sum r_icp^2 + w_rgb * sum huber(r_rgb), intensities in [0, 1]. This is one consistent
-  // cost; ElasticFusion's code instead scales the ICP Hessian by w^2 but its gradient by w.
+  // cost; ElasticFusion's code instead scales the ICP Hessian by w^2 but its gradient by w. The
+  // photometric term keeps geometrically degenerate scenes (flat walls, corridors) from sliding;
+  // `hsdslam dense` turns it off by default, because on 7-Scenes (colour not registered to depth)
+  // and on the rendered drives (exposure drift, vignetting, blur) it biased the pose, having no
+  // brightness model (7-Scenes ATE 0.0429 m at 0.1, 0.0347 m at 0; docs/BENCHMARKS.md).
   float w_rgb = 0.1f;
   float rgb_huber = 0.1f;
   float rgb_max_depth_diff_m = 0.07f;  // occlusion gate between warped and model depth
@@ -49,6 +61,7 @@ struct TrackingResult {
   double icp_rms = 0.0;  // metres
   double rgb_rms = 0.0;  // intensity units
   double max_cov_diag = 0.0;
+  int iterations = 0;  // Gauss-Newton steps taken over all levels
 };
 
 using Vec6 = Eigen::Matrix<double, 6, 1>;

@@ -25,7 +25,25 @@ struct RowResult {
   std::vector<Merge> merges;
   std::vector<Surfel> added;
   std::vector<SurfelHandle> free_space;
+  std::vector<std::pair<SurfelHandle, SurfelHandle>> redundant;
 };
+
+// Folds `b` into `a` like a measurement with b's confidence; a keeps its creation time.
+void MergeInto(Surfel& a, const Surfel& b) {
+  const float c = a.confidence, w = b.confidence, sum = c + w;
+  if (!(sum > 0.0f)) return;
+  a.position = (c * a.position + w * b.position) / sum;
+  const Eigen::Vector3f n = c * a.normal + w * b.normal;
+  if (n.norm() > 1e-6f) a.normal = n.normalized();
+  a.radius = (c * a.radius + w * b.radius) / sum;
+  for (int k = 0; k < 3; ++k) {
+    a.color[k] = static_cast<uint8_t>(
+        std::clamp((c * a.color[k] + w * b.color[k]) / sum + 0.5f, 0.0f, 255.0f));
+  }
+  a.confidence = sum;
+  a.t = std::max(a.t, b.t);
+  a.t0 = std::min(a.t0, b.t0);
+}
 
 }  // namespace
 
@@ -61,44 +79,70 @@ void FusionOptions::Check() const {
   if (!(free_space_margin_m > 0.0f) || free_space_margin_rel < 0.0f) {
     throw std::invalid_argument("FusionOptions: free_space_margin_m > 0 and _rel >= 0 required");
   }
+  if (!(redundant_dist_factor >= 0.0f && redundant_dist_factor <= 2.0f) ||
+      !(redundant_angle_rad > 0.0f && redundant_angle_rad < 1.5708f)) {
+    throw std::invalid_argument(
+        "FusionOptions: redundant_dist_factor in [0, 2], redundant_angle_rad in (0, pi/2)");
+  }
+}
+
+void ComputeVertexMap(const cv::Mat& depth, const geometry::PinholeCamera& camera,
+                      cv::Mat* vertex) {
+  const int W = depth.cols, H = depth.rows;
+  const float fx = static_cast<float>(camera.fx()), fy = static_cast<float>(camera.fy());
+  const float cx = static_cast<float>(camera.cx()), cy = static_cast<float>(camera.cy());
+  vertex->create(H, W, CV_32FC3);
+  tbb::parallel_for(0, H, [&](int v) {
+    const float* d = depth.ptr<float>(v);
+    cv::Vec3f* out = vertex->ptr<cv::Vec3f>(v);
+    const float ry = (static_cast<float>(v) - cy) / fy;
+    for (int u = 0; u < W; ++u) {
+      const float z = d[u];
+      out[u] = z > 0.0f ? cv::Vec3f((static_cast<float>(u) - cx) * z / fx, ry * z, z)
+                        : cv::Vec3f(kNaN, kNaN, kNaN);
+    }
+  });
 }
 
 void ComputeVertexNormalMaps(const cv::Mat& depth, const geometry::PinholeCamera& camera,
                              cv::Mat* vertex, cv::Mat* normal) {
   const int W = depth.cols, H = depth.rows;
-  const float fx = static_cast<float>(camera.fx()), fy = static_cast<float>(camera.fy());
-  const float cx = static_cast<float>(camera.cx()), cy = static_cast<float>(camera.cy());
-  vertex->create(H, W, CV_32FC3);
+  ComputeVertexMap(depth, camera, vertex);
   normal->create(H, W, CV_32FC3);
-  tbb::parallel_for(0, H, [&](int v) {
-    const float* d = depth.ptr<float>(v);
-    cv::Vec3f* out = vertex->ptr<cv::Vec3f>(v);
-    for (int u = 0; u < W; ++u) {
-      const float z = d[u];
-      out[u] = z > 0.0f ? cv::Vec3f((u - cx) * z / fx, (v - cy) * z / fy, z)
-                        : cv::Vec3f(kNaN, kNaN, kNaN);
-    }
-  });
+  const cv::Vec3f nan3(kNaN, kNaN, kNaN);
   tbb::parallel_for(0, H, [&](int v) {
     cv::Vec3f* out = normal->ptr<cv::Vec3f>(v);
-    for (int u = 0; u < W; ++u) {
-      out[u] = cv::Vec3f(kNaN, kNaN, kNaN);
-      if (u == 0 || v == 0 || u == W - 1 || v == H - 1) continue;
-      const cv::Vec3f& c = vertex->at<cv::Vec3f>(v, u);
-      const cv::Vec3f& l = vertex->at<cv::Vec3f>(v, u - 1);
-      const cv::Vec3f& r = vertex->at<cv::Vec3f>(v, u + 1);
-      const cv::Vec3f& t = vertex->at<cv::Vec3f>(v - 1, u);
-      const cv::Vec3f& b = vertex->at<cv::Vec3f>(v + 1, u);
+    if (v == 0 || v == H - 1) {
+      for (int u = 0; u < W; ++u) out[u] = nan3;
+      return;
+    }
+    const cv::Vec3f* above = vertex->ptr<cv::Vec3f>(v - 1);
+    const cv::Vec3f* row = vertex->ptr<cv::Vec3f>(v);
+    const cv::Vec3f* below = vertex->ptr<cv::Vec3f>(v + 1);
+    out[0] = nan3;
+    out[W - 1] = nan3;
+    for (int u = 1; u < W - 1; ++u) {
+      out[u] = nan3;
+      const cv::Vec3f& c = row[u];
+      const cv::Vec3f& l = row[u - 1];
+      const cv::Vec3f& r = row[u + 1];
+      const cv::Vec3f& t = above[u];
+      const cv::Vec3f& b = below[u];
       if (std::isnan(c[2]) || std::isnan(l[2]) || std::isnan(r[2]) || std::isnan(t[2]) ||
           std::isnan(b[2])) {
         continue;
       }
-      Eigen::Vector3f n = (ToEigen(r) - ToEigen(l)).cross(ToEigen(b) - ToEigen(t));
-      const float len = n.norm();
+      const float ax = r[0] - l[0], ay = r[1] - l[1], az = r[2] - l[2];
+      const float bx = b[0] - t[0], by = b[1] - t[1], bz = b[2] - t[2];
+      float nx = ay * bz - az * by, ny = az * bx - ax * bz, nz = ax * by - ay * bx;
+      const float len = std::sqrt(nx * nx + ny * ny + nz * nz);
       if (!(len > 0.0f)) continue;
-      n /= len;
-      if (n.dot(ToEigen(c)) > 0.0f) n = -n;  // face the camera
-      out[u] = cv::Vec3f(n.x(), n.y(), n.z());
+      // Face the camera.
+      const float s = (nx * c[0] + ny * c[1] + nz * c[2] > 0.0f ? -1.0f : 1.0f) / len;
+      nx *= s;
+      ny *= s;
+      nz *= s;
+      out[u] = cv::Vec3f(nx, ny, nz);
     }
   });
 }
@@ -131,8 +175,7 @@ InputFrame Preprocess(const cv::Mat& image, const cv::Mat& depth,
   } else {
     f.depth_filtered = f.depth.clone();
   }
-  cv::Mat unused_normal;
-  ComputeVertexNormalMaps(f.depth, camera, &f.vertex, &unused_normal);
+  ComputeVertexMap(f.depth, camera, &f.vertex);
   ComputeVertexNormalMaps(f.depth_filtered, camera, &f.vertex_filtered, &f.normal);
   if (image.type() == CV_8UC3) {
     f.color = image;
@@ -220,8 +263,8 @@ FusionStats Fuse(SurfelMap& map, const InputFrame& frame, const ModelPrediction&
         const float diff = d - z_model;
         if (std::abs(diff) * ray_len < gate) {
           add = false;  // the surface is already modelled here
-        } else if (diff > std::max(options.free_space_margin_m,
-                                   options.free_space_margin_rel * d) &&
+        } else if (diff >
+                       std::max(options.free_space_margin_m, options.free_space_margin_rel * d) &&
                    !map.IsStable(map.Get(h))) {
           rr.free_space.push_back(h);  // seen through: the surfel lies in free space
         }
@@ -231,8 +274,8 @@ FusionStats Fuse(SurfelMap& map, const InputFrame& frame, const ModelPrediction&
       s.position = R_wc * ToEigen(frame.vertex.at<cv::Vec3f>(v, u)) + t_wc;
       s.normal = (R_wc * ToEigen(nm)).normalized();
       s.radius = SurfelRadius(frame.depth_filtered.at<float>(v, u), nm[2], focal);
-      s.confidence = MeasurementConfidence(static_cast<float>(u), static_cast<float>(v), camera,
-                                           options);
+      s.confidence =
+          MeasurementConfidence(static_cast<float>(u), static_cast<float>(v), camera, options);
       const cv::Vec3b& bgr = frame.color.at<cv::Vec3b>(v, u);
       s.color = {bgr[2], bgr[1], bgr[0]};
       s.t = s.t0 = now;
@@ -247,8 +290,8 @@ FusionStats Fuse(SurfelMap& map, const InputFrame& frame, const ModelPrediction&
     const Merge& m = merges[i];
     Surfel& s = map.Mutable(m.handle);
     const cv::Vec3f& nm = frame.normal.at<cv::Vec3f>(m.v, m.u);
-    const float alpha = MeasurementConfidence(static_cast<float>(m.u), static_cast<float>(m.v),
-                                              camera, options);
+    const float alpha =
+        MeasurementConfidence(static_cast<float>(m.u), static_cast<float>(m.v), camera, options);
     const float r_new = SurfelRadius(frame.depth_filtered.at<float>(m.v, m.u), nm[2], focal);
     if (r_new < 1.5f * s.radius) {
       const float c = s.confidence, wsum = c + alpha;
@@ -271,6 +314,66 @@ FusionStats Fuse(SurfelMap& map, const InputFrame& frame, const ModelPrediction&
 
   FusionStats stats;
   stats.merged = merges.size();
+
+  // Redundant twins among the winners of neighbouring index-map pixels (after this frame's
+  // updates). Pairs are found in parallel per row and resolved in row order, each surfel taking
+  // part in at most one merge per frame: deterministic.
+  std::vector<SurfelHandle> redundant_victims, redundant_keepers;
+  if (options.redundant_dist_factor > 0.0f) {
+    const float cos_redundant = std::cos(options.redundant_angle_rad);
+    const float f2 = options.redundant_dist_factor * options.redundant_dist_factor;
+    tbb::parallel_for(0, H, [&](int v) {
+      RowResult& rr = rows[v];
+      for (int u = 0; u < W; ++u) {
+        const SurfelHandle a = index_map.IndexAt(u, v);
+        if (a == kNoSurfel) continue;
+        const Surfel& sa = map.Get(a);
+        for (const auto& [du, dv] : {std::pair{1, 0}, std::pair{0, 1}}) {
+          if (u + du >= W || v + dv >= H) continue;
+          const SurfelHandle b = index_map.IndexAt(u + du, v + dv);
+          if (b == kNoSurfel || b == a) continue;
+          const Surfel& sb = map.Get(b);
+          const float r = std::min(sa.radius, sb.radius);
+          if ((sa.position - sb.position).squaredNorm() < f2 * r * r &&
+              sa.normal.dot(sb.normal) > cos_redundant) {
+            rr.redundant.emplace_back(a, b);
+          }
+        }
+      }
+    });
+    std::vector<SurfelHandle> touched;
+    for (const RowResult& rr : rows) {
+      for (const auto& [a, b] : rr.redundant) {
+        touched.push_back(a);
+        touched.push_back(b);
+      }
+    }
+    std::sort(touched.begin(), touched.end());
+    std::vector<uint8_t> used(touched.size(), 0);
+    auto slot = [&](SurfelHandle h) {
+      return static_cast<size_t>(std::lower_bound(touched.begin(), touched.end(), h) -
+                                 touched.begin());
+    };
+    for (const RowResult& rr : rows) {
+      for (const auto& [a, b] : rr.redundant) {
+        const size_t ia = slot(a), ib = slot(b);
+        if (used[ia] || used[ib]) continue;
+        used[ia] = used[ib] = 1;
+        // The more confident one (then the older, then the lower handle) absorbs the other.
+        const Surfel& sa = map.Get(a);
+        const Surfel& sb = map.Get(b);
+        const bool keep_a = sa.confidence != sb.confidence ? sa.confidence > sb.confidence
+                            : sa.t0 != sb.t0               ? sa.t0 < sb.t0
+                                                           : a < b;
+        const SurfelHandle keep = keep_a ? a : b, drop = keep_a ? b : a;
+        MergeInto(map.Mutable(keep), map.Get(drop));
+        map.NoteUpdated(keep);
+        redundant_victims.push_back(drop);
+        redundant_keepers.push_back(keep);
+      }
+    }
+  }
+  stats.merged_redundant = redundant_victims.size();
   std::vector<SurfelHandle> free_space;
   for (const RowResult& rr : rows) {
     free_space.insert(free_space.end(), rr.free_space.begin(), rr.free_space.end());
@@ -278,13 +381,17 @@ FusionStats Fuse(SurfelMap& map, const InputFrame& frame, const ModelPrediction&
   std::sort(free_space.begin(), free_space.end());
   free_space.erase(std::unique(free_space.begin(), free_space.end()), free_space.end());
   // Merged surfels were confirmed this frame; a single see-through pixel must not remove them.
-  std::vector<SurfelHandle> merged_handles;
+  // So were the surfels that absorbed a redundant twin.
+  std::vector<SurfelHandle> merged_handles = std::move(redundant_keepers);
   for (const Merge& m : merges) merged_handles.push_back(m.handle);
   std::sort(merged_handles.begin(), merged_handles.end());
+  merged_handles.erase(std::unique(merged_handles.begin(), merged_handles.end()),
+                       merged_handles.end());
   std::vector<SurfelHandle> victims;
   std::set_difference(free_space.begin(), free_space.end(), merged_handles.begin(),
                       merged_handles.end(), std::back_inserter(victims));
   stats.removed_free_space = victims.size();
+  victims.insert(victims.end(), redundant_victims.begin(), redundant_victims.end());
   map.Remove(std::move(victims));
   for (const RowResult& rr : rows) {
     for (const Surfel& s : rr.added) map.Add(s);

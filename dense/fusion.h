@@ -25,13 +25,13 @@ struct PreprocessOptions {
 
 // One preprocessed frame; all maps are in its own camera frame. Invalid: depth 0, NaN vectors.
 struct InputFrame {
-  cv::Mat depth;           // CV_32F metres, raw after the range cut (positions come from it)
-  cv::Mat depth_filtered;  // CV_32F metres, bilateral-filtered (normals and radii)
-  cv::Mat vertex;          // CV_32FC3 from the raw depth
+  cv::Mat depth;            // CV_32F metres, raw after the range cut (positions come from it)
+  cv::Mat depth_filtered;   // CV_32F metres, bilateral-filtered (normals and radii)
+  cv::Mat vertex;           // CV_32FC3 from the raw depth
   cv::Mat vertex_filtered;  // CV_32FC3 from the filtered depth (tracking)
-  cv::Mat normal;          // CV_32FC3 from the filtered depth, facing the camera
-  cv::Mat intensity;       // CV_32F in [0, 1]
-  cv::Mat color;           // CV_8UC3 BGR
+  cv::Mat normal;           // CV_32FC3 from the filtered depth, facing the camera
+  cv::Mat intensity;        // CV_32F in [0, 1]
+  cv::Mat color;            // CV_8UC3 BGR
   size_t valid_pixels = 0;  // pixels with a vertex and a normal
 };
 
@@ -40,6 +40,8 @@ struct InputFrame {
 InputFrame Preprocess(const cv::Mat& image, const cv::Mat& depth,
                       const geometry::PinholeCamera& camera, const PreprocessOptions& options);
 
+// Vertex map of a depth map (NaN where the depth is not positive).
+void ComputeVertexMap(const cv::Mat& depth, const geometry::PinholeCamera& camera, cv::Mat* vertex);
 // Vertex and normal maps of a depth map (central differences, normals facing the camera).
 void ComputeVertexNormalMaps(const cv::Mat& depth, const geometry::PinholeCamera& camera,
                              cv::Mat* vertex, cv::Mat* normal);
@@ -60,6 +62,11 @@ struct FusionOptions {
   // Free space: a measurement this far behind an unstable surfel removes that surfel.
   float free_space_margin_m = 0.05f;
   float free_space_margin_rel = 0.02f;
+  // Redundant surfels: two that win neighbouring pixels of the index map, lie closer than this
+  // fraction of the smaller radius and have normals within redundant_angle_rad are merged into
+  // one (confidence-weighted, as a measurement would be). 0 = off.
+  float redundant_dist_factor = 0.5f;
+  float redundant_angle_rad = 0.2f;
   void Check() const;
 };
 
@@ -68,6 +75,7 @@ struct FusionStats {
   size_t added = 0;
   size_t removed_timeout = 0;
   size_t removed_free_space = 0;
+  size_t merged_redundant = 0;  // surfels merged into a redundant twin (and removed)
 };
 
 // Surfel radius (EF): sqrt(2) d / f / |n_z|, capped at twice the fronto-parallel value.

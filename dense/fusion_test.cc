@@ -1,8 +1,10 @@
 #include "dense/fusion.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <limits>
+#include <vector>
 
 #include <gtest/gtest.h>
 
@@ -97,6 +99,58 @@ TEST(Fusion, RefusingTheSameFrameMergesInsteadOfAdding) {
   const FusionStats st = Fuse(map, f, Predict(map, cam, {}, 1, {}), cam, {}, 1, fo);
   EXPECT_LT(st.added, first / 20);
   EXPECT_GT(st.merged, first / 2);
+}
+
+TEST(Fusion, RedundantTwinsAreMergedOnlyWhenEnabled) {
+  testing::BoxRoom room;
+  const geometry::PinholeCamera cam(80, 60, 60, 60, 39.5, 29.5);
+  cv::Mat depth, bgr;
+  room.Render(cam, {}, &depth, &bgr);
+  const InputFrame f = Preprocess(bgr, depth, cam, {});
+  FusionOptions fo;  // new surfels on every second pixel (EF)
+  SurfelMap base;
+  Fuse(base, f, Predict(base, cam, {}, 0, {}), cam, {}, 0, fo);
+  // Every surfel made stable (so that this frame's averaging barely moves it) and given a twin
+  // 0.45 radii along its plane (a redundant copy, e.g. from drift).
+  SurfelMap doubled;
+  base.ForEach([&](const Surfel& s) {
+    Surfel a = s;
+    a.confidence = 20.0f;
+    doubled.Add(a);
+    a.position += 0.45f * s.radius * s.normal.unitOrthogonal();
+    a.confidence = 15.0f;
+    doubled.Add(a);
+  });
+  ASSERT_EQ(doubled.size(), 2 * base.size());
+
+  // The next frame from a slightly different pose (pixel centres no longer on the surfels').
+  const geometry::SE3 T1(geometry::SO3::Exp(geometry::Vec3(0.002, -0.003, 0.001)),
+                         geometry::Vec3(0.004, -0.003, 0.002));
+  room.Render(cam, T1, &depth, &bgr);
+  const InputFrame f1 = Preprocess(bgr, depth, cam, {});
+  FusionOptions off = fo;
+  off.redundant_dist_factor = 0.0f;
+  SurfelMap kept = doubled;
+  const FusionStats st_off = Fuse(kept, f1, Predict(kept, cam, T1, 1, {}), cam, T1, 1, off);
+  EXPECT_EQ(st_off.merged_redundant, 0u);
+
+  SurfelMap cleaned = doubled;
+  const FusionStats st = Fuse(cleaned, f1, Predict(cleaned, cam, T1, 1, {}), cam, T1, 1, fo);
+  // Found only where both twins win neighbouring index-map pixels (a twin hidden entirely behind
+  // the other is not; if unstable it times out).
+  EXPECT_GT(st.merged_redundant, base.size() * 9 / 10);
+  std::printf("redundant twins merged: %zu of %zu\n", st.merged_redundant, base.size());
+  EXPECT_EQ(cleaned.size() + st.merged_redundant, kept.size());
+  // The merged surfels still lie on the surface: nothing moved off the walls.
+  double worst = 0.0;
+  cleaned.ForEach(
+      [&](const Surfel& s) { worst = std::max(worst, room.Distance(s.position.cast<double>())); });
+  EXPECT_LT(worst, 0.02);
+  // Deterministic.
+  SurfelMap again = doubled;
+  const FusionStats st2 = Fuse(again, f1, Predict(again, cam, T1, 1, {}), cam, T1, 1, fo);
+  EXPECT_EQ(st2.merged_redundant, st.merged_redundant);
+  EXPECT_EQ(again.size(), cleaned.size());
 }
 
 }  // namespace

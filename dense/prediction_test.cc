@@ -89,6 +89,55 @@ TEST(Prediction, DeterministicAcrossRuns) {
   EXPECT_GT(a.ValidPixels(), 0u);
 }
 
+TEST(Prediction, OcclusionCullingSkipsHiddenBlocksWithTheSameResult) {
+  SurfelMap map;
+  // A hole-free near wall over the left half of the image (x < 0 at 2 m)...
+  for (int iy = -90; iy <= 90; ++iy) {
+    for (int ix = -110; ix < 0; ++ix) map.Add(Disc(0.01f * ix, 0.01f * iy, 2.0f, 0.01f));
+  }
+  // ...and sparse far surfels in many blocks behind it and beside it (right half: visible).
+  for (float z : {5.5f, 6.5f, 7.5f}) {
+    for (float y = -1.9f; y < 2.0f; y += 0.25f) {
+      for (float x = -3.9f; x < 4.0f; x += 0.25f) map.Add(Disc(x, y, z, 0.05f));
+    }
+  }
+  PredictionOptions all;
+  all.occlusion_culling = false;
+  const geometry::SE3 T(geometry::SO3::Exp(geometry::Vec3(0.01, -0.02, 0.0)),
+                        geometry::Vec3(0.02, 0.01, 0.0));
+  const ModelPrediction culled = Predict(map, kCam, T, 0, {});
+  const ModelPrediction full = Predict(map, kCam, T, 0, all);
+  EXPECT_GT(culled.blocks_occluded, 10u);
+  EXPECT_EQ(full.blocks_occluded, 0u);
+  EXPECT_LT(culled.surfels_visited, full.surfels_visited);
+  EXPECT_EQ(culled.index, full.index);
+  EXPECT_EQ(cv::norm(culled.vertex, full.vertex, cv::NORM_INF), 0.0);
+  size_t far_pixels = 0;  // the far surfels beside the wall are drawn
+  for (int v = 0; v < kCam.height(); ++v) {
+    for (int u = 0; u < kCam.width(); ++u) {
+      far_pixels += culled.IndexAt(u, v) != kNoSurfel && culled.vertex.at<cv::Vec3f>(v, u)[2] > 5;
+    }
+  }
+  EXPECT_GT(far_pixels, 50u);
+  // Reusing a Predictor and its output gives the same result again.
+  Predictor predictor;
+  ModelPrediction reused = full;
+  predictor.Predict(map, kCam, T, 0, {}, &reused);
+  predictor.Predict(map, kCam, T, 0, {}, &reused);
+  EXPECT_EQ(reused.index, culled.index);
+  EXPECT_EQ(cv::norm(reused.vertex, culled.vertex, cv::NORM_INF), 0.0);
+  EXPECT_EQ(cv::norm(reused.confidence, culled.confidence, cv::NORM_INF), 0.0);
+  // `reused` started as a copy of `full` (shared cv::Mat buffers): `full` is left untouched.
+  PredictionOptions nothing;
+  nothing.min_confidence = 1e9f;
+  const ModelPrediction before = Predict(map, kCam, T, 0, all);
+  ModelPrediction copy = before;
+  predictor.Predict(map, kCam, T, 0, nothing, &copy);
+  EXPECT_EQ(copy.ValidPixels(), 0u);
+  EXPECT_EQ(cv::norm(before.vertex, full.vertex, cv::NORM_INF), 0.0);
+  EXPECT_GT(cv::countNonZero(before.confidence), 0);
+}
+
 TEST(Prediction, RejectsBadOptionsAndDistortion) {
   SurfelMap map;
   PredictionOptions po;

@@ -34,3 +34,10 @@ target_link_libraries(sparse_rendered_tests PRIVATE hsdslam::sparse hsdslam::syn
   GTest::gtest_main hsdslam_options)
 gtest_discover_tests(sparse_rendered_tests DISCOVERY_TIMEOUT 60
   PROPERTIES ENVIRONMENT "HSDSLAM_SHARED=${HSDSLAM_SHARED_DIR}")
+
+# Dense-only tracking on a rendered drive (the constant-velocity prior at driving speed).
+add_executable(dense_rendered_tests dense_rendered_test.cc)
+target_link_libraries(dense_rendered_tests PRIVATE hsdslam::dense hsdslam::synth hsdslam_testing
+  GTest::gtest_main hsdslam_options)
+gtest_discover_tests(dense_rendered_tests DISCOVERY_TIMEOUT 60
+  PROPERTIES ENVIRONMENT "HSDSLAM_SHARED=${HSDSLAM_SHARED_DIR}")

@@ -1,9 +1,12 @@
 // hsdslam dense: dense-only RGB-D SLAM (ElasticFusion mode without loop closure): frame-to-model
-// tracking from the previous pose and surfel fusion, writing the trajectory, the map and timings.
+// tracking from a constant-velocity prediction of the pose and surfel fusion, writing the
+// trajectory, the map, timings and PNG renders.
 #include <algorithm>
 #include <chrono>
 #include <filesystem>
 #include <fstream>
+#include <map>
+#include <string>
 #include <vector>
 
 #include <nlohmann/json.hpp>
@@ -14,6 +17,7 @@
 #include "apps/hsdslam/depth_cli.h"
 #include "apps/hsdslam/progress.h"
 #include "dense/dense_slam.h"
+#include "dense/render.h"
 #include "dense/surfel_export.h"
 #include "io/error.h"
 #include "io/ply.h"
@@ -30,9 +34,17 @@ struct DenseArgs {
   std::string out;
   DepthCliOptions depth;
   size_t frames = 0;  // 0 = all
-  float max_depth = 80.0f;
-  float w_rgb = 0.1f;
-  float icp_dist = 0.10f;
+  // The library's defaults (the reasons are in dense/frame_to_model_tracker.h, dense_slam.h).
+  float max_depth = dense::DenseSlamOptions{}.prediction_max_depth;
+  float w_rgb = 0.0f;  // ICP only: see TrackerOptions::w_rgb
+  float icp_dist = dense::TrackerOptions{}.icp_max_dist_m;
+  float icp_dist_rel = dense::TrackerOptions{}.icp_max_dist_rel;
+  float icp_huber = dense::TrackerOptions{}.icp_huber_m;
+  bool no_velocity_prior = !dense::DenseSlamOptions{}.constant_velocity_prior;
+  int bootstrap_steps = dense::DenseSlamOptions{}.bootstrap_forward_steps;
+  bool no_render = false;
+  bool keep_repeated = !dense::DenseSlamOptions{}.skip_repeated_depth;
+  float stable_coverage = dense::DenseSlamOptions{}.stable_tracking_coverage;
   bool prealign = false;
   bool filtered_vertices = false;
 };
@@ -57,6 +69,12 @@ int RunDense(const DenseArgs& args) {
   options.prediction_max_depth = args.max_depth;
   options.tracker.w_rgb = args.w_rgb;
   options.tracker.icp_max_dist_m = args.icp_dist;
+  options.tracker.icp_max_dist_rel = args.icp_dist_rel;
+  options.tracker.icp_huber_m = args.icp_huber;
+  options.constant_velocity_prior = !args.no_velocity_prior;
+  options.bootstrap_forward_steps = args.bootstrap_steps;
+  options.skip_repeated_depth = !args.keep_repeated;
+  options.stable_tracking_coverage = args.stable_coverage;
   options.tracker.rotation_prealign = args.prealign;
   options.tracker.filtered_live_vertices = args.filtered_vertices;
   options.Check();
@@ -66,10 +84,12 @@ int RunDense(const DenseArgs& args) {
   if (!csv) throw io::IoError(out / "timing.csv", "cannot write");
   csv << "frame,name,tracked,fused,load_ms,depth_ms,preprocess_ms,tracking_ms,prediction_ms,"
          "fusion_ms,total_ms,surfels,surfels_in_view,icp_inliers,icp_rms_m,rgb_inliers,"
-         "max_cov_diag,failure\n";
+         "max_cov_diag,init,failure\n";
   io::Trajectory traj;
   std::vector<double> t_track, t_fuse, t_pred, t_total;
   size_t tracked = 0;
+  std::map<std::string, size_t> inits;
+  size_t repeated = 0;
   ProgressBar bar("dense", n);
   for (size_t i = 0; i < n; ++i) {
     auto t0 = std::chrono::steady_clock::now();
@@ -83,6 +103,8 @@ int RunDense(const DenseArgs& args) {
     const cv::Mat& image = frame.color.empty() ? frame.gray : frame.color;
     const dense::DenseFrameResult r = slam.Process(image, dm.depth);
     tracked += r.tracked;
+    if (r.tracked && !r.init.empty()) ++inits[r.init];
+    repeated += r.repeated_depth;
     traj.stamps.push_back(frame.timestamp);
     traj.poses.push_back(r.T_world_cam);
     const double total = r.ms_preprocess + r.ms_tracking + r.ms_prediction + r.ms_fusion;
@@ -94,9 +116,9 @@ int RunDense(const DenseArgs& args) {
     std::replace(why.begin(), why.end(), ',', ';');
     csv << i << ',' << frame.name << ',' << r.tracked << ',' << r.fused << ',' << load_ms << ','
         << depth_ms << ',' << r.ms_preprocess << ',' << r.ms_tracking << ',' << r.ms_prediction
-        << ',' << r.ms_fusion << ',' << total << ',' << r.surfels << ',' << r.surfels_in_view
-        << ',' << r.tracking.icp_inliers << ',' << r.tracking.icp_rms << ','
-        << r.tracking.rgb_inliers << ',' << r.tracking.max_cov_diag << ',' << why << '\n';
+        << ',' << r.ms_fusion << ',' << total << ',' << r.surfels << ',' << r.surfels_in_view << ','
+        << r.tracking.icp_inliers << ',' << r.tracking.icp_rms << ',' << r.tracking.rgb_inliers
+        << ',' << r.tracking.max_cov_diag << ',' << r.init << ',' << why << '\n';
     if (!r.tracked) spdlog::debug("frame {}: tracking failed: {}", i, r.failure);
     bar.Update(i + 1);
   }
@@ -104,15 +126,29 @@ int RunDense(const DenseArgs& args) {
   io::WriteKittiTrajectory(out / "trajectory.kitti", traj);
   const io::PointCloud cloud = dense::StableSurfelCloud(slam.map());
   io::WritePly(out / "map.ply", cloud);
+  if (!args.no_render && !traj.poses.empty()) {
+    // Stable surfels of any age, from the last pose, and from above (up = the first camera's -y).
+    dense::WritePng(out / "render_final.png",
+                    dense::RenderView(slam.map(), slam.camera(), traj.poses.back(), {}));
+    const Eigen::Vector3d up = traj.poses.front().RotationMatrix() * Eigen::Vector3d(0, -1, 0);
+    const dense::BirdseyeView top = dense::RenderBirdseye(slam.map(), up, {});
+    if (top.image.empty()) {
+      spdlog::warn("dense: no stable surfels, no bird's-eye render");
+    } else {
+      dense::WritePng(out / "render_birdseye.png", top.image);
+    }
+  }
 
   nlohmann::json summary;
   summary["sequence"] = args.sequence;
   summary["depth_source"] = source->Name();
   summary["frames"] = n;
   summary["tracked"] = tracked;
-  summary["failed"] = n - tracked;
+  summary["failed"] = n - tracked - repeated;  // repeated depth frames are not failures
   summary["surfels"] = slam.map().size();
   summary["stable_surfels"] = cloud.size();
+  summary["tracked_from"] = inits;
+  summary["repeated_depth_frames"] = repeated;  // not tracked: pose predicted, not fused
   summary["median_ms"] = {{"tracking", Median(t_track)},
                           {"prediction", Median(t_pred)},
                           {"fusion", Median(t_fuse)},
@@ -140,16 +176,41 @@ void AddDenseCommand(CLI::App& app) {
   sub->add_option("--depth-cutoff", args->max_depth,
                   "Fuse and track only depth up to this (metres; EF indoor default 3)")
       ->capture_default_str();
-  sub->add_option("--w-rgb", args->w_rgb, "Weight of the photometric term in the joint cost")
+  sub->add_option("--w-rgb", args->w_rgb,
+                  "Weight of the photometric term in the joint cost (the paper's 0.1; off by "
+                  "default, see docs/BENCHMARKS.md)")
       ->capture_default_str();
   sub->add_option("--icp-dist", args->icp_dist, "ICP association distance gate (metres)")
+      ->capture_default_str();
+  sub->add_option("--icp-dist-rel", args->icp_dist_rel,
+                  "ICP gate relative to depth: the gate is max(--icp-dist, this x depth); "
+                  "outdoor depth reaches 80 m")
+      ->capture_default_str();
+  sub->add_option("--icp-huber", args->icp_huber,
+                  "Huber threshold of the ICP residuals in metres (0 = least squares)")
+      ->capture_default_str();
+  sub->add_flag("--no-velocity-prior", args->no_velocity_prior,
+                "Track from the previous pose (ElasticFusion) instead of the constant-velocity "
+                "prediction; fails at driving speed");
+  sub->add_option("--bootstrap-steps", args->bootstrap_steps,
+                  "While no motion is known, forward/backward hypotheses of 0.5 m steps tried "
+                  "when tracking from the previous pose fails (0 = off)")
+      ->capture_default_str();
+  sub->add_flag("--no-render", args->no_render, "Do not write the PNG renders");
+  sub->add_flag("--keep-repeated-depth", args->keep_repeated,
+                "Track and fuse a depth image identical to the previous one (by default such a "
+                "repeated sensor frame gets the predicted pose and is skipped)");
+  sub->add_option("--stable-coverage", args->stable_coverage,
+                  "Track against stable surfels only while they cover this fraction of the image "
+                  "(0 = always all active surfels)")
       ->capture_default_str();
   sub->add_flag("--prealign", args->prealign, "Rotation-only photometric pre-alignment");
   sub->add_flag("--filtered-vertices", args->filtered_vertices,
                 "Track with points from the bilateral-filtered depth (EF) instead of the raw depth");
   sub->footer(
       "Writes OUT/trajectory.tum, OUT/trajectory.kitti, OUT/map.ply (stable surfels), "
-      "OUT/timing.csv and OUT/summary.json.\n\nExample:\n"
+      "OUT/timing.csv, OUT/summary.json, and renders of the stable surfels from the last pose "
+      "(OUT/render_final.png) and from above (OUT/render_birdseye.png).\n\nExample:\n"
       "  hsdslam dense ../shared/data/7scenes --depth sensor --out runs/7scenes-dense");
   sub->callback([args] { RunCommand([args] { return RunDense(*args); }); });
 }
