@@ -56,20 +56,21 @@ DenseSlam::DenseSlam(const geometry::PinholeCamera& camera, DenseSlamOptions opt
   }
 }
 
-ModelPrediction DenseSlam::PredictForTracking(const geometry::SE3& T_world_cam) const {
+void DenseSlam::PredictForTracking(const geometry::SE3& T_world_cam) {
   PredictionOptions po;
   po.mode = TimeFilter::kActive;
   po.max_depth = options_.prediction_max_depth;
   if (options_.stable_tracking_coverage > 0.0f) {
     po.min_confidence = options_.map.c_stable;
-    ModelPrediction stable = Predict(map_, camera_, T_world_cam, frame_, po);
+    predictor_.Predict(map_, camera_, T_world_cam, frame_, po, &last_prediction_);
     const double pixels = static_cast<double>(camera_.width()) * camera_.height();
-    if (static_cast<double>(stable.ValidPixels()) >= options_.stable_tracking_coverage * pixels) {
-      return stable;
+    if (static_cast<double>(last_prediction_.ValidPixels()) >=
+        options_.stable_tracking_coverage * pixels) {
+      return;
     }
     po.min_confidence = 0.0f;
   }
-  return Predict(map_, camera_, T_world_cam, frame_, po);
+  predictor_.Predict(map_, camera_, T_world_cam, frame_, po, &last_prediction_);
 }
 
 geometry::SE3 DenseSlam::PredictedPose(const std::optional<geometry::SE3>& T_world_init) const {
@@ -170,10 +171,10 @@ DenseFrameResult DenseSlam::Process(const cv::Mat& image, const cv::Mat& depth,
     PredictionOptions po;
     po.mode = TimeFilter::kActive;
     po.max_depth = options_.prediction_max_depth;
-    const ModelPrediction index_map = Predict(map_, camera_, res.T_world_cam, frame_, po);
+    predictor_.Predict(map_, camera_, res.T_world_cam, frame_, po, &index_map_);
     res.ms_prediction += MsSince(t0);
     t0 = std::chrono::steady_clock::now();
-    res.fusion = Fuse(map_, input, index_map, camera_, res.T_world_cam, frame_, options_.fusion);
+    res.fusion = Fuse(map_, input, index_map_, camera_, res.T_world_cam, frame_, options_.fusion);
     res.ms_fusion = MsSince(t0);
     res.fused = true;
     ++fused_frames_;
@@ -186,7 +187,7 @@ DenseFrameResult DenseSlam::Process(const cv::Mat& image, const cv::Mat& depth,
     last_tracked_frame_ = frame_;
     T_world_last_ = res.T_world_cam;
     t0 = std::chrono::steady_clock::now();
-    last_prediction_ = PredictForTracking(T_world_last_);
+    PredictForTracking(T_world_last_);
     res.ms_prediction += MsSince(t0);
     res.surfels_in_view = last_prediction_.surfels_visited;
   }

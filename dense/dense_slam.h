@@ -82,7 +82,8 @@ class DenseSlam {
   int frames() const { return frame_; }
 
  private:
-  ModelPrediction PredictForTracking(const geometry::SE3& T_world_cam) const;
+  // Renders the tracking model at T_world_cam into last_prediction_.
+  void PredictForTracking(const geometry::SE3& T_world_cam);
   bool UseVelocity() const;
   // The caller's pose, else the constant-velocity prediction (or the last pose without one).
   geometry::SE3 PredictedPose(const std::optional<geometry::SE3>& T_world_init) const;
@@ -103,6 +104,9 @@ class DenseSlam {
   std::optional<geometry::SE3> velocity_;
   cv::Mat last_depth_;               // the previous input depth, to spot repeated frames
   ModelPrediction last_prediction_;  // rendered at T_world_last_ after its fusion
+  // Splat buffers reused from frame to frame (fresh ones cost page faults on every frame).
+  Predictor predictor_;
+  ModelPrediction index_map_;  // all active surfels at the tracked pose, for fusion
 };
 
 }  // namespace hsdslam::dense
