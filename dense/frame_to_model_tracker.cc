@@ -355,7 +355,7 @@ TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPre
 
   const double cos_gate = std::cos(o.icp_max_angle_deg * kDegToRad);
   std::vector<Accum> chunk_sums;
-  auto evaluate = [&](int l, const geometry::SE3& T) {
+  auto evaluate = [&](int l, const geometry::SE3& T, bool robust = true) {
     const LevelView& pl = views[l];
     const geometry::PinholeCamera& cam = levels[l].camera;
     // Single precision inside the loop: positions to ~1e-7 relative, far below the noise.
@@ -370,7 +370,7 @@ TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPre
     const double huber = o.rgb_huber;
     const float gate_abs = o.icp_max_dist_m, gate_rel = o.icp_max_dist_rel;
     const float cos_gate_f = static_cast<float>(cos_gate);
-    const float icp_huber = o.icp_huber_m;  // 0 = plain least squares
+    const float icp_huber = robust ? o.icp_huber_m : 0.0f;  // 0 = plain least squares
     const int chunks = (h + kChunkRows - 1) / kChunkRows;
     chunk_sums.assign(chunks, Accum{});
     // Each chunk sums its own rows; the chunk sums are added in order below (deterministic).
@@ -546,7 +546,11 @@ TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPre
   result.rgb_inliers = final_acc.n_rgb;
   result.icp_rms = final_acc.n_icp > 0 ? std::sqrt(final_acc.icp_sq / final_acc.n_icp) : 0.0;
   result.rgb_rms = final_acc.n_rgb > 0 ? std::sqrt(final_acc.rgb_sq / final_acc.n_rgb) : 0.0;
-  const Mat6 H_final = final_acc.Hessian();
+  // The degeneracy check asks how well the geometry pins the pose down, so it uses the plain
+  // least-squares information: Huber weights shrink it with the residuals (with a 4 mm threshold
+  // on 7-Scenes the weighted covariance crossed max_cov_diag and tracking was lost for good).
+  const Mat6 H_final =
+      o.icp_huber_m > 0.0f ? evaluate(0, T, /*robust=*/false).Hessian() : final_acc.Hessian();
   Eigen::LDLT<Mat6> ldlt(H_final);
   const Mat6 cov = ldlt.solve(Mat6::Identity());
   result.max_cov_diag =

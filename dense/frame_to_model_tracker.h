@@ -27,8 +27,8 @@ struct TrackerOptions {
   float icp_max_dist_rel = 0.05f;
   float icp_max_angle_deg = 20.0f;
   // Huber threshold of the point-to-plane rows (metres); 0 = plain least squares (EF). On 7-Scenes
-  // 0-599: 0.0344 m ATE without, 0.0313 m at 0.01, 0.0295 m at 0.005, tracking lost at 0.004.
-  float icp_huber_m = 0.01f;
+  // 0-599: ATE 0.0344 m without, 0.0313 m at 0.01, 0.0295 / 0.0293 / 0.0292 m at 5 / 4 / 3 mm.
+  float icp_huber_m = 0.005f;
   // E = sum r_icp^2 + w_rgb * sum huber(r_rgb), intensities in [0, 1]. This is one consistent
   // cost; ElasticFusion's code instead scales the ICP Hessian by w^2 but its gradient by w. The
   // photometric term keeps geometrically degenerate scenes (flat walls, corridors) from sliding;
