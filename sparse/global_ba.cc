@@ -13,20 +13,6 @@
 #include "sparse/reprojection.h"
 
 namespace hsdslam::sparse {
-namespace {
-
-class AbortCallback : public ceres::IterationCallback {
- public:
-  explicit AbortCallback(const std::atomic<bool>* abort) : abort_(abort) {}
-  ceres::CallbackReturnType operator()(const ceres::IterationSummary&) override {
-    return abort_ && abort_->load() ? ceres::SOLVER_ABORT : ceres::SOLVER_CONTINUE;
-  }
-
- private:
-  const std::atomic<bool>* abort_;
-};
-
-}  // namespace
 
 MapSnapshot SnapshotMap(const Map& map) {
   MapSnapshot s;
@@ -80,11 +66,7 @@ GlobalBAResult GlobalBundleAdjustment(const MapSnapshot& s, int iterations,
   ceres::HuberLoss huber_stereo(std::sqrt(kChi2Stereo));
   std::vector<std::unique_ptr<ceres::CostFunction>> costs;
   costs.reserve(s.observations.size());
-  ceres::Problem::Options po;
-  po.cost_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
-  po.loss_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
-  po.manifold_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
-  ceres::Problem problem(po);
+  ceres::Problem problem(CallerOwnedProblemOptions());
   for (size_t k = 0; k < poses.size(); ++k) {
     problem.AddParameterBlock(poses[k].data(), 7, &manifold);
     if (s.fixed_kf_id && s.kf_ids[k] == *s.fixed_kf_id) {
@@ -106,13 +88,7 @@ GlobalBAResult GlobalBundleAdjustment(const MapSnapshot& s, int iterations,
                              poses[o.kf_slot].data(), positions[o.point_slot].data());
   }
   if (!costs.empty()) {
-    ceres::Solver::Options options;
-    options.linear_solver_type =
-        ceres::IsSparseLinearAlgebraLibraryTypeAvailable(ceres::SUITE_SPARSE) ? ceres::SPARSE_SCHUR
-                                                                              : ceres::DENSE_SCHUR;
-    options.max_num_iterations = iterations;
-    options.num_threads = 1;  // the result must not depend on the thread count
-    options.logging_type = ceres::SILENT;
+    ceres::Solver::Options options = BundleAdjustmentSolverOptions(iterations);
     AbortCallback callback(abort);
     options.callbacks.push_back(&callback);
     ceres::Solver::Summary summary;

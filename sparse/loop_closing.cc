@@ -75,8 +75,7 @@ int RefinePose(Frame& frame) {
 }
 
 double AngleDeg(const SE3& a, const SE3& b) {
-  const Eigen::AngleAxisd aa(a.RotationMatrix().transpose() * b.RotationMatrix());
-  return std::abs(aa.angle()) * 180.0 / M_PI;
+  return (a.Inverse() * b).Rotation().AngleRad() * 180.0 / M_PI;
 }
 
 }  // namespace

@@ -30,26 +30,6 @@ double Chi2(const geometry::SE3& T, const Eigen::Vector3d& p, const Measurement&
   return r.squaredNorm();
 }
 
-class AbortCallback : public ceres::IterationCallback {
- public:
-  explicit AbortCallback(const std::atomic<bool>* abort) : abort_(abort) {}
-  ceres::CallbackReturnType operator()(const ceres::IterationSummary&) override {
-    return abort_ != nullptr && abort_->load() ? ceres::SOLVER_ABORT : ceres::SOLVER_CONTINUE;
-  }
-
- private:
-  const std::atomic<bool>* abort_;
-};
-
-ceres::Problem::Options ProblemOptions() {
-  // Costs, losses and the manifold are owned by the caller's unique_ptrs.
-  ceres::Problem::Options o;
-  o.cost_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
-  o.loss_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
-  o.manifold_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
-  return o;
-}
-
 }  // namespace
 
 int OptimizePose(Frame& frame) {
@@ -91,7 +71,7 @@ int OptimizePose(Frame& frame) {
   for (int round = 0; round < 4; ++round) {
     x = initial;  // ORB-SLAM restarts every round; only the outlier labels carry
                   // over
-    ceres::Problem problem(ProblemOptions());
+    ceres::Problem problem(CallerOwnedProblemOptions());
     problem.AddParameterBlock(x.data(), 7, &manifold);
     int active = 0;
     for (auto& e : edges) {
@@ -190,7 +170,7 @@ LocalBAStats LocalBundleAdjustment(const std::shared_ptr<KeyFrame>& kf, Map& map
   ceres::HuberLoss huber_stereo(std::sqrt(kChi2Stereo));
   std::vector<std::unique_ptr<ceres::CostFunction>> costs;
   costs.reserve(obs.size());
-  ceres::Problem problem(ProblemOptions());
+  ceres::Problem problem(CallerOwnedProblemOptions());
   for (size_t s = 0; s < kfs.size(); ++s) {
     problem.AddParameterBlock(poses[s].data(), 7, &manifold);
     if (fixed[s]) problem.SetParameterBlockConstant(poses[s].data());
@@ -204,13 +184,7 @@ LocalBAStats LocalBundleAdjustment(const std::shared_ptr<KeyFrame>& kf, Map& map
     problem.AddResidualBlock(costs.back().get(), o.m.Stereo() ? &huber_stereo : &huber_mono,
                              poses[o.pose_slot].data(), positions[o.point_slot].data());
   }
-  ceres::Solver::Options options;
-  options.linear_solver_type = ceres::IsSparseLinearAlgebraLibraryTypeAvailable(ceres::SUITE_SPARSE)
-                                   ? ceres::SPARSE_SCHUR
-                                   : ceres::DENSE_SCHUR;
-  options.max_num_iterations = iterations;
-  options.num_threads = 1;
-  options.logging_type = ceres::SILENT;
+  ceres::Solver::Options options = BundleAdjustmentSolverOptions(iterations);
   AbortCallback callback(abort);
   options.callbacks.push_back(&callback);
   ceres::Solver::Summary summary;

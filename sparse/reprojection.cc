@@ -51,6 +51,25 @@ geometry::SE3 FromParams(const double* x) {
   return geometry::SE3(geometry::SO3(q.normalized()), Eigen::Vector3d(x[0], x[1], x[2]));
 }
 
+ceres::Problem::Options CallerOwnedProblemOptions() {
+  ceres::Problem::Options o;
+  o.cost_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
+  o.loss_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
+  o.manifold_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
+  return o;
+}
+
+ceres::Solver::Options BundleAdjustmentSolverOptions(int max_iterations) {
+  ceres::Solver::Options o;
+  o.linear_solver_type = ceres::IsSparseLinearAlgebraLibraryTypeAvailable(ceres::SUITE_SPARSE)
+                             ? ceres::SPARSE_SCHUR
+                             : ceres::DENSE_SCHUR;
+  o.max_num_iterations = max_iterations;
+  o.num_threads = 1;
+  o.logging_type = ceres::SILENT;
+  return o;
+}
+
 bool SE3LeftManifold::Plus(const double* x, const double* delta, double* x_plus_delta) const {
   const geometry::Vec6 d = Eigen::Map<const geometry::Vec6>(delta);
   const PoseParams out = ToParams(geometry::SE3::Exp(d) * FromParams(x));

@@ -2,11 +2,15 @@
 // built on it (kept out of optimizer.h so that only optimizer.cc and its test see Ceres).
 #pragma once
 
+#include <ceres/iteration_callback.h>
 #include <ceres/manifold.h>
+#include <ceres/problem.h>
 #include <ceres/sized_cost_function.h>
+#include <ceres/solver.h>
 
 #include <Eigen/Core>
 #include <array>
+#include <atomic>
 
 #include "geometry/se3.h"
 
@@ -74,6 +78,25 @@ class PoseOnlyReprojectionCost : public ceres::SizedCostFunction<kRows, 7> {
   Measurement m_;
   Intrinsics K_;
   Eigen::Vector3d p_;
+};
+
+// Set-up shared by local and global BA. Costs, losses and the manifold are owned by the caller's
+// unique_ptrs.
+ceres::Problem::Options CallerOwnedProblemOptions();
+// Schur complement (sparse when SuiteSparse is there), one thread: the result must not depend on
+// the thread count.
+ceres::Solver::Options BundleAdjustmentSolverOptions(int max_iterations);
+
+// Stops a solve once *abort becomes true (null: never).
+class AbortCallback : public ceres::IterationCallback {
+ public:
+  explicit AbortCallback(const std::atomic<bool>* abort) : abort_(abort) {}
+  ceres::CallbackReturnType operator()(const ceres::IterationSummary&) override {
+    return abort_ != nullptr && abort_->load() ? ceres::SOLVER_ABORT : ceres::SOLVER_CONTINUE;
+  }
+
+ private:
+  const std::atomic<bool>* abort_;
 };
 
 extern template class ReprojectionCost<2>;
