@@ -9,10 +9,12 @@ namespace hsdslam::sparse {
 std::shared_ptr<const Calibration> Calibration::Create(const geometry::PinholeCamera& camera,
                                                        double baseline, double th_depth_factor,
                                                        const OrbExtractor& extractor,
-                                                       double depth_edge_threshold) {
+                                                       double depth_edge_threshold,
+                                                       double depth_weight) {
   if (auto why = camera.Validate()) throw std::invalid_argument("sparse: bad camera: " + *why);
   if (!(baseline > 0.0)) throw std::invalid_argument("sparse: baseline must be > 0");
   if (!(th_depth_factor > 0.0)) throw std::invalid_argument("sparse: ThDepth must be > 0");
+  if (!(depth_weight > 0.0)) throw std::invalid_argument("sparse: depth_weight must be > 0");
   if (!(depth_edge_threshold >= 0.0)) {
     throw std::invalid_argument("sparse: depth_edge_threshold must be >= 0");
   }
@@ -24,7 +26,7 @@ std::shared_ptr<const Calibration> Calibration::Create(const geometry::PinholeCa
   c->cx = camera.cx();
   c->cy = camera.cy();
   c->baseline = baseline;
-  c->bf = baseline * camera.fx();
+  c->bf = depth_weight * baseline * camera.fx();
   c->th_depth = th_depth_factor * baseline;
   const double w = camera.width(), h = camera.height();
   if (camera.distortion().IsZero()) {

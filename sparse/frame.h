@@ -30,7 +30,9 @@ struct Calibration {
   geometry::PinholeCamera camera;  // with its distortion; keypoints are undistorted with it
   double fx = 0, fy = 0, cx = 0, cy = 0;
   double baseline = 0;  // metres (virtual for RGB-D)
-  double bf = 0;        // baseline * fx
+  // depth_weight * baseline * fx: the virtual right camera of the depth residual (see
+  // SparseSlamOptions::depth_weight).
+  double bf = 0;
   double th_depth = 0;  // close/far split in metres (ThDepth * baseline)
   // Keypoint depth is dropped where the 3x3 inverse depth around it is not locally planar by more
   // than this fraction (0: keep all); see DepthEdgeThreshold in SparseSlamOptions.
@@ -47,7 +49,8 @@ struct Calibration {
   static std::shared_ptr<const Calibration> Create(const geometry::PinholeCamera& camera,
                                                    double baseline, double th_depth_factor,
                                                    const OrbExtractor& extractor,
-                                                   double depth_edge_threshold = 0.0);
+                                                   double depth_edge_threshold = 0.0,
+                                                   double depth_weight = 1.0);
   bool InImage(double u, double v) const {
     return u >= min_x && u < max_x && v >= min_y && v < max_y;
   }

@@ -13,6 +13,7 @@ void SparseSlamOptions::Check() const {
   loops.Check();
   if (!(th_depth > 0)) throw std::invalid_argument("sparse: th_depth must be > 0");
   if (!(virtual_bf > 0)) throw std::invalid_argument("sparse: virtual_bf must be > 0");
+  if (!(depth_weight > 0)) throw std::invalid_argument("sparse: depth_weight must be > 0");
   if (!(depth_edge_threshold >= 0)) {
     throw std::invalid_argument("sparse: depth_edge_threshold must be >= 0");
   }
@@ -28,7 +29,8 @@ SparseSlam::SparseSlam(const geometry::PinholeCamera& camera, double baseline,
   }
   extractor_ = std::make_unique<OrbExtractor>(options_.orb);
   calib_ = Calibration::Create(camera, baseline > 0 ? baseline : options_.virtual_bf / camera.fx(),
-                               options_.th_depth, *extractor_, options_.depth_edge_threshold);
+                               options_.th_depth, *extractor_, options_.depth_edge_threshold,
+                               options_.depth_weight);
   map_ = std::make_unique<Map>();
   database_ = std::make_unique<KeyFrameDatabase>();
   local_mapping_ = std::make_unique<LocalMapping>(options_.mapping, *map_, *database_);

@@ -39,6 +39,14 @@ struct SparseSlamOptions {
   // and the default: on rendered drives 0.03 reduced the ~1 % scale bias but not the error of
   // every sequence, and 7-Scenes lost 1 mm of ATE; docs/BENCHMARKS.md).
   double depth_edge_threshold = 0.0;
+  // How far the depth maps are trusted, relative to ORB-SLAM's virtual stereo model. A depth d
+  // becomes the right-image coordinate uR = u - w * b * fx / d, whitened by the keypoint's pixel
+  // sigma, so its information grows with w^2 (depth sigma = d^2 * sigma_px / (w * b * fx)); the
+  // uR gates of matching and triangulation tighten likewise. th_depth and the baseline tests do
+  // not change. Depth exact up to rendering (ground truth) wants w ~ 10: with w = 1, local BA lets
+  // the weak depth terms give way and rendered drives come out ~1 % too long (docs/BENCHMARKS.md);
+  // noisy depth (Kinect, networks) is best at 1.
+  double depth_weight = 1.0;
   // The same input gives the same output: local mapping still runs in its own thread, overlapping
   // the next frame's feature extraction (and whatever the caller does between frames, e.g. depth
   // inference), but tracking waits until it is idle before touching the map. false is ORB-SLAM's

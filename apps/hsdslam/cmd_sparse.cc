@@ -36,11 +36,18 @@ struct SparseArgs {
   int features = 0;  // 0: 1000 below 1000 px width, else 2000
   double th_depth = 40.0;
   double depth_edge = 0.0;
+  double depth_weight = 0.0;  // 0: by depth source (DefaultDepthWeight)
   double baseline = 0.0;  // 0: the sequence's own, else the virtual bf = 40
   bool free_running = false;
   bool no_loops = false;
   DepthCliOptions depth;
 };
+
+// Ground truth is exact up to rendering, so it may pin the scale hard; measured sources
+// (sensor, stereo, LiDAR, networks) keep ORB-SLAM's weight. On the rendered `loop` drive, w = 10
+// takes the scale error from 1 % to 0.1 %, while w = 4 costs 7-Scenes' Kinect depth 5 mm of ATE
+// and predicted depth 0.1 % of t_rel (docs/BENCHMARKS.md).
+double DefaultDepthWeight(const std::string& source) { return source == "gt" ? 10.0 : 1.0; }
 
 double MsSince(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
@@ -66,6 +73,8 @@ int RunSparse(const SparseArgs& args) {
       args.features > 0 ? args.features : (camera.width() > 1000 ? 2000 : 1000);
   options.th_depth = args.th_depth;
   options.depth_edge_threshold = args.depth_edge;
+  options.depth_weight =
+      args.depth_weight > 0 ? args.depth_weight : DefaultDepthWeight(depth_source->Name());
   options.tracking.fps = seq->RateHz() > 0 ? seq->RateHz() : 30.0;
   options.deterministic = !args.free_running;
   options.loops.enabled = !args.no_loops;
@@ -188,6 +197,7 @@ int RunSparse(const SparseArgs& args) {
   summary["depth_source"] = depth_source->Name();
   summary["deterministic"] = !args.free_running;
   summary["features"] = options.orb.num_features;
+  summary["depth_weight"] = options.depth_weight;
   summary["vocabulary"] = {
       {"origin", vocab_origin}, {"words", vocabulary->NumWords()}, {"build_ms", vocab_ms}};
   summary["states"] = state_counts;
@@ -284,6 +294,11 @@ void AddSparseCommand(CLI::App& app) {
   sub->add_option("--features", args->features,
                   "ORB features per frame (0: 1000, or 2000 for images wider "
                   "than 1000 px)")
+      ->capture_default_str();
+  sub->add_option("--depth-weight", args->depth_weight,
+                  "Trust in depth relative to ORB-SLAM's virtual stereo (its residual's sigma "
+                  "shrinks by this factor; 0: 10 for --depth gt, else 1)")
+      ->check(CLI::NonNegativeNumber)
       ->capture_default_str();
   sub->add_option("--depth-edge", args->depth_edge,
                   "Drop keypoint depth where inverse depth around it is not locally planar by "
