@@ -1,1 +1,1 @@
-hsdslam_module(dense DEPS hsdslam::io hsdslam::geometry ${OpenCV_LIBS} TBB::tbb)
+hsdslam_module(dense DEPS hsdslam::io hsdslam::geometry ${OpenCV_LIBS} TBB::tbb Ceres::ceres)

@@ -132,6 +132,28 @@ std::vector<uint32_t> SurfelMap::BlocksInView(const geometry::PinholeCamera& cam
   return out;
 }
 
+void SurfelMap::Transform(const std::function<void(Surfel&)>& fn) {
+  std::vector<Surfel> moved;
+  moved.reserve(size_);
+  for (const Block& b : blocks_) {
+    for (const Surfel& s : b.surfels) {
+      Surfel c = s;
+      fn(c);
+      if (!c.position.allFinite() || !c.normal.allFinite() || !std::isfinite(c.radius)) {
+        throw std::invalid_argument(
+            "SurfelMap::Transform: the function made a position/normal/radius non-finite");
+      }
+      moved.push_back(c);
+    }
+  }
+  // Moved surfels may cross block borders, and bounds never shrink: rebuild the whole index.
+  blocks_.clear();
+  block_of_key_.clear();
+  blocks_with_unstable_.clear();
+  size_ = 0;
+  for (const Surfel& s : moved) Add(s);
+}
+
 size_t SurfelMap::CountStable() const {
   size_t n = 0;
   ForEach([&](const Surfel& s) { n += IsStable(s); });

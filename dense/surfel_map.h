@@ -4,6 +4,7 @@
 
 #include <array>
 #include <cstdint>
+#include <functional>
 #include <limits>
 #include <set>
 #include <unordered_map>
@@ -76,6 +77,10 @@ class SurfelMap {
   // Removes unstable surfels not updated for more than `timeout` frames; returns how many.
   // Visits only blocks that hold unstable surfels.
   size_t RemoveTimedOutUnstable(int now, int timeout);
+  // Calls `fn` on a copy of every surfel, then rebuilds the block index (bounds, time bounds,
+  // unstable set) from the results; invalidates all handles. Throws std::invalid_argument and
+  // leaves the map unchanged when `fn` makes a position, normal or radius non-finite.
+  void Transform(const std::function<void(Surfel&)>& fn);
 
   // Blocks whose bounds may intersect the view frustum of `camera` at T_world_cam within
   // [min_depth, max_depth] and that may hold surfels passing `filter` at time `now`.
