@@ -51,9 +51,10 @@ add_subdirectory(depth)
 add_subdirectory(dense)
 find_package(embree 3 REQUIRED)  # ray casting in synth/
 add_subdirectory(synth)
+add_subdirectory(pipeline)  # composes sparse and dense
 
 # Libraries the hsdslam program links; each module adds itself above the apps.
-set(HSDSLAM_APP_LIBS hsdslam::geometry hsdslam::io hsdslam::sparse hsdslam::depth hsdslam::eval hsdslam::dense hsdslam::synth)
+set(HSDSLAM_APP_LIBS hsdslam::geometry hsdslam::io hsdslam::sparse hsdslam::depth hsdslam::eval hsdslam::dense hsdslam::synth hsdslam::pipeline)
 add_subdirectory(apps)
 if(HSDSLAM_BUILD_TESTS)
   add_subdirectory(tests)

@@ -121,6 +121,8 @@ void DeformationGraphOptions::Check() const {
   Require(std::isfinite(w_con) && w_con > 0.0, "w_con must be finite and > 0");
   Require(max_iterations >= 1, "max_iterations must be >= 1");
   Require(num_threads >= 1, "num_threads must be >= 1");
+  Require(FiniteNonNegative(max_relative_error_after) && max_relative_error_after < 1.0,
+          "max_relative_error_after must be in [0, 1)");
   Require(FiniteNonNegative(min_mean_error_before) && FiniteNonNegative(max_mean_error_after) &&
               FiniteNonNegative(max_total_cost_after),
           "acceptance thresholds must be finite and >= 0");
@@ -449,10 +451,12 @@ DeformationResult DeformationGraph::Optimize(
   deformed_ = true;  // ConstraintError/TotalCost must see the solution
   result.cost_after = TotalCost(constraints);
   result.mean_error_after = mean_error();
-  if (result.mean_error_after > options_.max_mean_error_after) {
+  const double max_after = std::max(options_.max_mean_error_after,
+                                    options_.max_relative_error_after * result.mean_error_before);
+  if (result.mean_error_after > max_after) {
     result.reason = "constraints not met: mean error after " +
-                    std::to_string(result.mean_error_after) + " m > " +
-                    std::to_string(options_.max_mean_error_after) + " m";
+                    std::to_string(result.mean_error_after) + " m > " + std::to_string(max_after) +
+                    " m";
   } else if (result.cost_after > options_.max_total_cost_after) {
     result.reason = "residual too large after: " + std::to_string(result.cost_after) + " > " +
                     std::to_string(options_.max_total_cost_after);

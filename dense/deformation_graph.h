@@ -38,6 +38,9 @@ struct DeformationGraphOptions {
   // defaults leave room for real constraints that disagree by centimetres of depth noise and for
   // larger graphs, and still reject contradictions by orders of magnitude.
   double max_mean_error_after = 0.02;
+  // ... or, when larger, this fraction of the mean error before (0 = off): a large correction
+  // from noisy depth is accepted once the graph has removed most of it.
+  double max_relative_error_after = 0.0;
   double max_total_cost_after = 5.0;
   void Check() const;
 };

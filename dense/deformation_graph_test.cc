@@ -411,6 +411,19 @@ TEST(DeformationGraph, ContradictoryConstraintsAreRejected) {
   EXPECT_FALSE(rc.accepted);
   EXPECT_NE(rc.reason.find("residual"), std::string::npos) << rc.reason;
   EXPECT_FALSE(by_cost.deformed());
+
+  // A relative bound: the optimisation halves the error of this set (about 1.2 -> 0.6 m), so a
+  // bound of a tenth of the error before still rejects it and one of 90 % accepts it.
+  for (const double rel : {0.1, 0.9}) {
+    DeformationGraphOptions ro = StripOptions();
+    ro.max_relative_error_after = rel;
+    ro.max_total_cost_after = 1e9;
+    DeformationGraph g(ro);
+    g.SampleFromMap(map);
+    const DeformationResult rr = g.Optimize(constraints);
+    EXPECT_EQ(rr.accepted, rel > 0.5) << rel << ": " << rr.reason;
+    EXPECT_LT(rr.mean_error_after, 0.9 * rr.mean_error_before);
+  }
 }
 
 TEST(DeformationGraph, RelativeConstraintsTieTwoDeformedEnds) {

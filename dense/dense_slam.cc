@@ -164,8 +164,11 @@ DenseFrameResult DenseSlam::Process(const cv::Mat& image, const cv::Mat& depth,
     res.failure = res.tracking.failure;
     res.T_world_cam = res.tracking.T_world_cam;
   }
+  const bool fuse_anyway =
+      !res.tracked && T_world_init && options_.fuse_at_caller_pose && input.valid_pixels > 0;
+  if (fuse_anyway) res.T_world_cam = *T_world_init;
 
-  if (res.tracked) {
+  if (res.tracked || fuse_anyway) {
     // Fusion needs the index map of all active surfels at the tracked pose.
     t0 = std::chrono::steady_clock::now();
     PredictionOptions po;
@@ -194,6 +197,16 @@ DenseFrameResult DenseSlam::Process(const cv::Mat& image, const cv::Mat& depth,
   res.surfels = map_.size();
   ++frame_;
   return res;
+}
+
+void DenseSlam::Deform(const DeformationGraph& graph) {
+  if (!graph.deformed()) return;
+  graph.DeformMap(map_);
+  if (last_tracked_frame_ >= 0) {
+    T_world_last_ = graph.DeformPose(T_world_last_, last_tracked_frame_);
+    PredictForTracking(T_world_last_);
+  }
+  velocity_.reset();  // the motion across the bend is not a motion of the camera
 }
 
 }  // namespace hsdslam::dense

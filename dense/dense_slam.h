@@ -8,6 +8,7 @@
 
 #include <opencv2/core.hpp>
 
+#include "dense/deformation_graph.h"
 #include "dense/frame_to_model_tracker.h"
 #include "dense/fusion.h"
 #include "dense/prediction.h"
@@ -46,6 +47,9 @@ struct DenseSlamOptions {
   // 7-Scenes frames, while the camera moves): tracking it would pull the pose back to the last one.
   // Such a frame gets the predicted pose and is neither tracked nor fused.
   bool skip_repeated_depth = true;
+  // When the caller gives a pose and tracking from it fails, fuse the frame at the caller's pose
+  // instead of dropping it (the hybrid pipeline: the sparse tracker's pose is trusted).
+  bool fuse_at_caller_pose = false;
   void Check() const;
 };
 
@@ -76,7 +80,13 @@ class DenseSlam {
   DenseFrameResult Process(const cv::Mat& image, const cv::Mat& depth,
                            const std::optional<geometry::SE3>& T_world_init = std::nullopt);
 
+  // Bends the map (every surfel by its init time) and the last tracked pose with an optimised
+  // deformation graph, then re-renders the tracking model (a loop closure).
+  void Deform(const DeformationGraph& graph);
+
   const SurfelMap& map() const { return map_; }
+  // Frame number of the last tracked (or caller-placed) frame, -1 before the first.
+  int last_tracked_frame() const { return last_tracked_frame_; }
   const geometry::PinholeCamera& camera() const { return camera_; }
   const DenseSlamOptions& options() const { return options_; }
   int frames() const { return frame_; }

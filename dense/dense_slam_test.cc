@@ -194,6 +194,83 @@ TEST(DenseSlam, HuberIcpResistsOutliersInsideTheGate) {
   EXPECT_THROW(bad.Check(), std::invalid_argument);
 }
 
+// The hybrid pipeline trusts its sparse pose: a frame whose alignment from the caller's pose fails
+// is fused there when asked to, and dropped otherwise.
+TEST(DenseSlam, FusesAtTheCallerPoseOnlyWhenAsked) {
+  testing::BoxRoom room;
+  const geometry::PinholeCamera cam(160, 120, 80, 80, 79.5, 59.5);
+  cv::Mat d0, c0, d1, c1;
+  room.Render(cam, PathPose(0), &d0, &c0);
+  room.Render(cam, PathPose(1), &d1, &c1);
+  // Facing the other way: nothing the model predicts there matches the frame.
+  const SE3 wrong = PathPose(1) * SE3(SO3::Exp(Vec3(0, M_PI, 0)), Vec3::Zero());
+  for (const bool fuse : {false, true}) {
+    DenseSlamOptions opts;
+    opts.preprocess.bilateral_radius = 0;
+    opts.fuse_at_caller_pose = fuse;
+    DenseSlam slam(cam, opts);
+    ASSERT_TRUE(slam.Process(c0, d0).fused);
+    const size_t before = slam.map().size();
+    const DenseFrameResult r = slam.Process(c1, d1, wrong);
+    EXPECT_FALSE(r.tracked);
+    EXPECT_EQ(r.fused, fuse);
+    EXPECT_EQ(slam.map().size() > before, fuse);
+    if (fuse) {
+      EXPECT_LT((r.T_world_cam.Translation() - wrong.Translation()).norm(), 1e-9);
+      EXPECT_EQ(slam.last_tracked_frame(), 1);
+    }
+  }
+}
+
+// A loop closure bends the map and the last pose together: after a graph that moves everything
+// 0.5 m along x, the next frame tracks from its true pose moved likewise.
+TEST(DenseSlam, DeformMovesTheMapAndTheLastPose) {
+  testing::BoxRoom room;
+  const geometry::PinholeCamera cam(160, 120, 80, 80, 79.5, 59.5);
+  DenseSlamOptions opts;
+  opts.preprocess.bilateral_radius = 0;
+  DenseSlam slam(cam, opts);
+  for (int k = 0; k < 4; ++k) {
+    cv::Mat depth, bgr;
+    room.Render(cam, PathPose(k), &depth, &bgr);
+    ASSERT_TRUE(slam.Process(bgr, depth).fused) << k;
+  }
+  DeformationGraphOptions go;
+  go.node_every_n_surfels = 200;
+  go.min_mean_error_before = 0.0;
+  DeformationGraph graph(go);
+  graph.SampleFromMap(slam.map());
+  const Vec3 shift(0.5, 0, 0);
+  std::vector<DeformationConstraint> constraints;
+  size_t i = 0;
+  std::vector<Vec3> before;
+  slam.map().ForEach([&](const Surfel& s) {
+    const Vec3 p = s.position.cast<double>();
+    if (i++ % 50 == 0) constraints.push_back(DeformationConstraint::Point(p, s.t0, p + shift));
+    before.push_back(p);
+  });
+  const DeformationResult result = graph.Optimize(constraints);
+  ASSERT_TRUE(result.accepted) << result.reason;
+  slam.Deform(graph);
+  double mean_dx = 0.0;
+  size_t n = 0;
+  slam.map().ForEach([&](const Surfel& s) {
+    mean_dx += s.position.x();
+    ++n;
+  });
+  double mean_x0 = 0.0;
+  for (const Vec3& p : before) mean_x0 += p.x();
+  ASSERT_EQ(n, before.size());
+  EXPECT_NEAR((mean_dx - mean_x0) / static_cast<double>(n), 0.5, 0.02);
+  // The room did not move, so the next frame's true pose in the bent map is shifted by 0.5 m.
+  cv::Mat depth, bgr;
+  room.Render(cam, PathPose(4), &depth, &bgr);
+  const SE3 T_bent = SE3(SO3(), shift) * PathPose(4);
+  const DenseFrameResult r = slam.Process(bgr, depth, T_bent);
+  ASSERT_TRUE(r.tracked) << r.failure;
+  EXPECT_LT((r.T_world_cam.Translation() - T_bent.Translation()).norm(), 0.02);
+}
+
 TEST(DenseSlam, SameInputGivesSameOutput) {
   testing::BoxRoom room;
   const geometry::PinholeCamera cam(96, 72, 80, 80, 47.5, 35.5);

@@ -15,6 +15,7 @@
 #include "apps/hsdslam/json_file.h"
 #include "apps/hsdslam/depth_cli.h"
 #include "apps/hsdslam/progress.h"
+#include "apps/hsdslam/sparse_cli.h"
 #include "eval/trajectory_metrics.h"
 #include "io/error.h"
 #include "io/ply.h"
@@ -42,12 +43,6 @@ struct SparseArgs {
   bool no_loops = false;
   DepthCliOptions depth;
 };
-
-// Ground truth is exact up to rendering, so it may pin the scale hard; measured sources
-// (sensor, stereo, LiDAR, networks) keep ORB-SLAM's weight. On the rendered `loop` drive, w = 10
-// takes the scale error from 1 % to 0.1 %, while w = 4 costs 7-Scenes' Kinect depth 5 mm of ATE
-// and predicted depth 0.1 % of t_rel (docs/BENCHMARKS.md).
-double DefaultDepthWeight(const std::string& source) { return source == "gt" ? 10.0 : 1.0; }
 
 double MsSince(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
@@ -81,22 +76,11 @@ int RunSparse(const SparseArgs& args) {
   options.Check();
 
   // The vocabulary: the user's file, or trained on the first frames of this run.
-  const auto t_vocab = std::chrono::steady_clock::now();
-  std::shared_ptr<const sparse::Vocabulary> vocabulary;
-  std::string vocab_origin;
-  if (!args.vocab.empty()) {
-    vocabulary = std::make_shared<sparse::Vocabulary>(sparse::Vocabulary::Load(args.vocab));
-    vocab_origin = args.vocab;
-  } else {
-    const size_t n = std::min(args.vocab_frames, end - args.first);
-    std::vector<cv::Mat> grays;
-    for (size_t i = args.first; i < args.first + n; ++i) grays.push_back(seq->LoadFrame(i).gray);
-    const sparse::OrbExtractor extractor(options.orb);
-    vocabulary = std::make_shared<sparse::Vocabulary>(
-        sparse::TrainFromImages(grays, extractor, sparse::VocabularyOptions{}));
-    vocab_origin = fmt::format("trained on frames {}-{}", args.first, args.first + n - 1);
-  }
-  const double vocab_ms = MsSince(t_vocab);
+  const VocabularyChoice vocab = LoadOrTrainVocabulary(args.vocab, *seq, args.first, end,
+                                                       args.vocab_frames, options.orb);
+  const std::shared_ptr<const sparse::Vocabulary>& vocabulary = vocab.vocabulary;
+  const std::string& vocab_origin = vocab.origin;
+  const double vocab_ms = vocab.ms;
   spdlog::info("vocabulary: {} words ({}), {:.0f} ms", vocabulary->NumWords(), vocab_origin,
                vocab_ms);
 
@@ -245,21 +229,18 @@ int RunSparse(const SparseArgs& args) {
   summary["wall_s"] = MsSince(t_start) / 1000.0;
 
   // ATE against the sequence's ground truth, when it has one (SE3 alignment).
-  eval::AssociatedPoses pairs;
-  for (size_t k = 0; k < traj.size(); ++k) {
-    if (auto gt = seq->GroundTruth(traj[k].index)) {
-      pairs.gt.push_back(*gt);
-      pairs.est.push_back(traj[k].T_world_cam);
-      pairs.stamps.push_back(traj[k].timestamp);
-      pairs.gt_index.push_back(traj[k].index);
-      pairs.est_index.push_back(k);
-    }
+  std::vector<size_t> frames;
+  std::vector<double> stamps;
+  std::vector<geometry::SE3> poses;
+  for (const auto& e : traj) {
+    frames.push_back(e.index);
+    stamps.push_back(e.timestamp);
+    poses.push_back(e.T_world_cam);
   }
-  if (pairs.size() >= 3) {
-    const eval::AteResult ate = eval::ComputeAte(pairs, eval::Alignment::kSE3);
-    summary["ate_se3_rmse_m"] = ate.stats.rmse;
-    summary["ate_pairs"] = ate.stats.count;
-    spdlog::info("ATE (SE3) RMSE {:.4f} m over {} frames", ate.stats.rmse, ate.stats.count);
+  if (const auto ate = AteAgainstGroundTruth(*seq, frames, stamps, poses)) {
+    summary["ate_se3_rmse_m"] = ate->stats.rmse;
+    summary["ate_pairs"] = ate->stats.count;
+    spdlog::info("ATE (SE3) RMSE {:.4f} m over {} frames", ate->stats.rmse, ate->stats.count);
   }
   WriteJsonFile(out / "summary.json", summary);
   spdlog::info(

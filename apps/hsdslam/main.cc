@@ -42,6 +42,7 @@ int main(int argc, char** argv) {
   hsdslam::app::AddVocabCommand(app);
   hsdslam::app::AddDepthCommand(app);
   hsdslam::app::AddSparseCommand(app);
+  hsdslam::app::AddRunCommand(app);
   hsdslam::app::AddDenseCommand(app);
 
   try {

@@ -1,0 +1,260 @@
+#include "pipeline/hybrid_slam.h"
+
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+
+#include "geometry/so3.h"
+
+namespace hsdslam::pipeline {
+
+namespace {
+
+double MsSince(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+}
+
+const char* StageName(sparse::LoopEvent::Stage s) {
+  return s == sparse::LoopEvent::Stage::kGlobalBA ? "global-ba" : "essential-graph";
+}
+
+}  // namespace
+
+dense::DeformationGraphOptions LoopDeformationOptions() {
+  dense::DeformationGraphOptions o;
+  o.node_every_n_surfels = 1000;
+  o.max_mean_error_after = 0.05;
+  o.max_relative_error_after = 0.1;
+  o.max_total_cost_after = std::numeric_limits<double>::max();  // see above
+  return o;
+}
+
+std::vector<dense::DeformationConstraint> LoopConstraints(
+    const std::map<uint64_t, geometry::SE3>& T_sparse_kf_by_id,
+    const std::map<uint64_t, size_t>& frame_of_keyframe,
+    const std::map<size_t, KeyFrameSamples>& samples_by_frame,
+    const geometry::SE3& T_dense_sparse) {
+  std::vector<dense::DeformationConstraint> out;
+  for (const auto& [id, T_sparse_kf] : T_sparse_kf_by_id) {
+    const auto f = frame_of_keyframe.find(id);
+    if (f == frame_of_keyframe.end()) continue;
+    const auto s = samples_by_frame.find(f->second);
+    if (s == samples_by_frame.end()) continue;
+    const geometry::SE3 T_target = T_dense_sparse * T_sparse_kf;
+    for (const Eigen::Vector3d& p : s->second.p_cam) {
+      out.push_back(dense::DeformationConstraint::Point(
+          s->second.T_dense_cam * p, static_cast<int32_t>(s->second.dense_time), T_target * p));
+    }
+  }
+  return out;
+}
+
+void HybridSlamOptions::Check() const {
+  sparse.Check();
+  dense.Check();
+  deformation.Check();
+  if (!(max_refinement_m > 0) || !(max_refinement_deg > 0)) {
+    throw std::invalid_argument("pipeline: max_refinement_m and max_refinement_deg must be > 0");
+  }
+  if (constraint_grid_cols < 1 || constraint_grid_rows < 1) {
+    throw std::invalid_argument("pipeline: the constraint grid needs at least 1 x 1 cells");
+  }
+}
+
+HybridSlam::HybridSlam(const geometry::PinholeCamera& camera, double baseline,
+                       std::shared_ptr<const sparse::Vocabulary> vocabulary,
+                       HybridSlamOptions options)
+    : options_(std::move(options)), camera_(camera) {
+  // The sparse pose is trusted where the dense alignment fails.
+  options_.dense.fuse_at_caller_pose = true;
+  options_.Check();
+  dense_ = std::make_unique<dense::DenseSlam>(camera, options_.dense);
+  sparse_ = std::make_unique<sparse::SparseSlam>(camera, baseline, std::move(vocabulary),
+                                                 options_.sparse);
+  // Called from the loop-closing thread: queue, handle on the caller's thread.
+  sparse_->SetLoopObserver([this](const sparse::LoopEvent& e) {
+    std::lock_guard<std::mutex> lock(events_mutex_);
+    events_.push_back(e);
+  });
+}
+
+HybridSlam::~HybridSlam() {
+  // The sparse threads may still publish: stop them before the queue goes.
+  sparse_.reset();
+}
+
+std::vector<sparse::LoopEvent> HybridSlam::TakeLoopEvents() {
+  std::lock_guard<std::mutex> lock(events_mutex_);
+  std::vector<sparse::LoopEvent> out(events_.begin(), events_.end());
+  events_.clear();
+  return out;
+}
+
+std::vector<Eigen::Vector3d> HybridSlam::SampleDepth(const cv::Mat& depth) const {
+  std::vector<Eigen::Vector3d> out;
+  if (depth.empty() || depth.type() != CV_32FC1) return out;
+  const int cols = options_.constraint_grid_cols, rows = options_.constraint_grid_rows;
+  const float max_depth = options_.dense.preprocess.max_depth;
+  for (int gy = 0; gy < rows; ++gy) {
+    for (int gx = 0; gx < cols; ++gx) {
+      // The first valid pixel on a small spiral-free scan around the cell centre.
+      const int cu = (2 * gx + 1) * depth.cols / (2 * cols);
+      const int cv_ = (2 * gy + 1) * depth.rows / (2 * rows);
+      const int r = std::max(1, std::min(depth.cols / cols, depth.rows / rows) / 4);
+      bool found = false;
+      for (int dv = -r; dv <= r && !found; dv += std::max(1, r / 4)) {
+        for (int du = -r; du <= r && !found; du += std::max(1, r / 4)) {
+          const int u = cu + du, v = cv_ + dv;
+          if (u < 0 || v < 0 || u >= depth.cols || v >= depth.rows) continue;
+          const float z = depth.at<float>(v, u);
+          if (!(std::isfinite(z) && z > 0.0f && z <= max_depth)) continue;
+          out.push_back(camera_.Unproject(geometry::Vec2(u, v), z));
+          found = true;
+        }
+      }
+    }
+  }
+  return out;
+}
+
+HybridFrameResult HybridSlam::Process(const cv::Mat& image, const cv::Mat& gray,
+                                      const cv::Mat& depth, size_t index, double timestamp) {
+  HybridFrameResult res;
+  res.index = index;
+  res.timestamp = timestamp;
+
+  auto t0 = std::chrono::steady_clock::now();
+  res.sparse = sparse_->ProcessFrame(gray, depth, index, timestamp);
+  res.ms_sparse = MsSince(t0);
+
+  // Loops the sparse side closed up to now: bend the dense map (or re-anchor) before this frame's
+  // pose, which is already in the corrected sparse world, meets the map.
+  t0 = std::chrono::steady_clock::now();
+  for (const sparse::LoopEvent& e : TakeLoopEvents()) {
+    HybridLoopRecord record;
+    HandleLoop(e, index, &record);
+    loops_.push_back(record);
+    ++res.loops_applied;
+  }
+  if (res.loops_applied > 0 && res.sparse.T_world_cam && !loops_.back().deformed) {
+    Reanchor(*res.sparse.T_world_cam);
+  }
+  res.ms_loop = MsSince(t0);
+
+  std::optional<geometry::SE3> init;
+  if (res.sparse.T_world_cam) init = T_dense_sparse_ * *res.sparse.T_world_cam;
+  t0 = std::chrono::steady_clock::now();
+  res.dense = dense_->Process(image, depth, init);
+  res.ms_dense = MsSince(t0);
+
+  if (!init) {
+    res.T_world_cam = res.dense.T_world_cam;
+    res.pose_source = "dense-only";
+  } else if (res.dense.tracked) {
+    const geometry::SE3 d = init->Inverse() * res.dense.T_world_cam;
+    const bool plausible = d.Translation().norm() <= options_.max_refinement_m &&
+                           d.Rotation().AngleRad() * 180.0 / M_PI <= options_.max_refinement_deg;
+    res.T_world_cam = plausible ? res.dense.T_world_cam : *init;
+    res.pose_source = plausible ? "dense" : "sparse";
+  } else {
+    res.T_world_cam = *init;
+    res.pose_source = "sparse";
+  }
+
+  if (res.sparse.T_world_cam) {
+    prev_sparse_ = last_sparse_;
+    last_sparse_ = *res.sparse.T_world_cam;
+  }
+  if (res.sparse.keyframe && (res.dense.fused || res.dense.tracked)) {
+    keyframe_samples_[index] = {res.dense.frame, res.T_world_cam, SampleDepth(depth)};
+  }
+  results_.push_back(res);
+  return res;
+}
+
+void HybridSlam::Reanchor(const geometry::SE3& T_sparse_cam_now) {
+  if (!last_sparse_) return;
+  // The uncorrected pose of this frame, predicted with the last sparse motion.
+  geometry::SE3 predicted = *last_sparse_;
+  if (prev_sparse_) predicted = predicted * (prev_sparse_->Inverse() * *last_sparse_);
+  // Sparse world jump J: T_now = J * T_predicted. The dense world stays put.
+  const geometry::SE3 J = T_sparse_cam_now * predicted.Inverse();
+  T_dense_sparse_ = T_dense_sparse_ * J.Inverse();
+}
+
+void HybridSlam::HandleLoop(const sparse::LoopEvent& event, size_t frame_index,
+                            HybridLoopRecord* record) {
+  const auto t0 = std::chrono::steady_clock::now();
+  record->frame_index = frame_index;
+  record->loop_keyframe_frame = event.frame_index;
+  record->matched_frame = event.matched_frame_index;
+  record->stage = StageName(event.stage);
+  if (!options_.deform_on_loops) {
+    record->outcome = "deformation off";
+    record->ms = MsSince(t0);
+    return;
+  }
+  // Surface-to-surface constraints: each keyframe's depth samples, from where the dense map has
+  // them (the keyframe's dense pose) to where the corrected sparse pose puts them.
+  std::map<uint64_t, size_t> frame_of_keyframe;
+  for (const sparse::KeyFramePose& k : sparse_->KeyFramePoses()) {
+    frame_of_keyframe[k.id] = k.frame_index;
+  }
+  const std::vector<dense::DeformationConstraint> constraints = LoopConstraints(
+      event.keyframe_T_world_cam, frame_of_keyframe, keyframe_samples_, T_dense_sparse_);
+  record->constraints = constraints.size();
+  if (constraints.empty()) {
+    record->outcome = "no keyframe with depth samples";
+    record->ms = MsSince(t0);
+    return;
+  }
+  dense::DeformationGraph graph(options_.deformation);
+  try {
+    graph.SampleFromMap(dense_->map());
+  } catch (const std::invalid_argument& e) {
+    record->outcome = std::string("no graph: ") + e.what();
+    record->ms = MsSince(t0);
+    return;
+  }
+  record->nodes = graph.NumNodes();
+  const dense::DeformationResult result = graph.Optimize(constraints);
+  record->mean_error_before_m = result.mean_error_before;
+  record->mean_error_after_m = result.mean_error_after;
+  if (!result.accepted) {
+    record->outcome = result.reason;
+    record->ms = MsSince(t0);
+    return;
+  }
+  dense_->Deform(graph);
+  // The trajectory so far bends with the map (each pose by its dense frame time).
+  for (HybridFrameResult& r : results_) {
+    r.T_world_cam = graph.DeformPose(r.T_world_cam, r.dense.frame);
+  }
+  for (auto& [frame, s] : keyframe_samples_) {
+    s.T_dense_cam = graph.DeformPose(s.T_dense_cam, s.dense_time);
+  }
+  record->deformed = true;
+  record->outcome = "deformed";
+  record->ms = MsSince(t0);
+}
+
+void HybridSlam::Finish() {
+  sparse_->Finish();
+  // A loop (or its global BA) may have been published after the last frame: bend the map with it
+  // so that map.ply matches the final trajectory.
+  for (const sparse::LoopEvent& e : TakeLoopEvents()) {
+    HybridLoopRecord record;
+    HandleLoop(e, results_.empty() ? 0 : results_.back().index, &record);
+    loops_.push_back(record);
+  }
+}
+
+std::vector<geometry::SE3> HybridSlam::Poses() const {
+  std::vector<geometry::SE3> out;
+  out.reserve(results_.size());
+  for (const HybridFrameResult& r : results_) out.push_back(r.T_world_cam);
+  return out;
+}
+
+}  // namespace hsdslam::pipeline

@@ -1,0 +1,140 @@
+// The hybrid sparse-dense system of the paper. Per frame, the sparse (ORB-SLAM-style RGB-D)
+// tracker gives a pose; that pose starts the dense (ElasticFusion-style) frame-to-model alignment,
+// and the refined pose fuses the frame into the surfel map. Each sparse loop closure - the
+// keyframes' poses before and after the correction - becomes surface-to-surface constraints on a
+// deformation graph that bends the dense map into place. The halves exchange only 6-DoF poses and
+// loop pose pairs; neither includes the other, this module composes them.
+#pragma once
+
+#include <cstdint>
+#include <deque>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+#include <opencv2/core.hpp>
+
+#include "dense/deformation_graph.h"
+#include "dense/dense_slam.h"
+#include "geometry/pinhole_camera.h"
+#include "geometry/se3.h"
+#include "sparse/sparse_slam.h"
+
+namespace hsdslam::pipeline {
+
+// The graph for sparse loop events: one constraint set per loop holds every keyframe's depth
+// samples (thousands of points over hundreds of metres, not EF's 50 fern points), and the dense
+// poses they start from differ from the sparse ones by centimetres, which no smooth deformation
+// fits exactly (with network depth: tens of centimetres at 40-80 m). So: nodes 5x denser than
+// EF's, and acceptance on the mean error (5 cm, or a tenth of the error before) rather than on the
+// total residual, which grows with the number of constraints.
+dense::DeformationGraphOptions LoopDeformationOptions();
+
+struct HybridSlamOptions {
+  sparse::SparseSlamOptions sparse;
+  dense::DenseSlamOptions dense;
+  dense::DeformationGraphOptions deformation = LoopDeformationOptions();
+  // false: a sparse loop only re-anchors the dense tracking (the map is not bent).
+  bool deform_on_loops = true;
+  // A dense refinement that moves the sparse pose further than this is not trusted: the frame is
+  // fused at the sparse pose instead (the dense alignment slid or locked onto the wrong surface).
+  double max_refinement_m = 0.5;
+  double max_refinement_deg = 5.0;
+  // Depth samples kept per keyframe for loop constraints (a grid of cols x rows cells, one valid
+  // pixel each).
+  int constraint_grid_cols = 4;
+  int constraint_grid_rows = 3;
+  void Check() const;
+};
+
+// Depth samples of one keyframe, for the constraints of later loops.
+struct KeyFrameSamples {
+  int dense_time = 0;          // the dense frame number it was fused at (the surfels' time)
+  geometry::SE3 T_dense_cam;   // where the dense map placed it (bent with the map)
+  std::vector<Eigen::Vector3d> p_cam;  // depth samples in its camera frame
+};
+
+// Surface-to-surface constraints of one sparse loop: every keyframe's depth samples, from where
+// the dense map holds them (its dense pose) to where the corrected sparse pose puts them, mapped
+// into the dense world by T_dense_sparse. Keyframes without samples are skipped.
+std::vector<dense::DeformationConstraint> LoopConstraints(
+    const std::map<uint64_t, geometry::SE3>& T_sparse_kf_by_id,
+    const std::map<uint64_t, size_t>& frame_of_keyframe,
+    const std::map<size_t, KeyFrameSamples>& samples_by_frame,
+    const geometry::SE3& T_dense_sparse);
+
+struct HybridFrameResult {
+  size_t index = 0;
+  double timestamp = 0;
+  sparse::FrameResult sparse;
+  dense::DenseFrameResult dense;
+  geometry::SE3 T_world_cam;  // the system's pose: refined, else the sparse one, else dense-only
+  // "dense" (refined from the sparse pose), "sparse" (fused at the sparse pose), "dense-only"
+  // (the sparse tracker had no pose: dense tracking from its own prediction).
+  std::string pose_source;
+  int loops_applied = 0;  // sparse loop events handled at this frame
+  double ms_sparse = 0, ms_dense = 0, ms_loop = 0;
+};
+
+// One sparse loop as the dense side handled it.
+struct HybridLoopRecord {
+  size_t frame_index = 0;  // the frame at which it was handled
+  size_t loop_keyframe_frame = 0, matched_frame = 0;
+  std::string stage;  // "essential-graph" or "global-ba"
+  bool deformed = false;
+  std::string outcome;  // why it was not deformed, or "deformed"
+  size_t constraints = 0, nodes = 0;
+  double mean_error_before_m = 0, mean_error_after_m = 0;
+  double ms = 0;
+};
+
+class HybridSlam {
+ public:
+  // See sparse::SparseSlam for baseline and vocabulary.
+  HybridSlam(const geometry::PinholeCamera& camera, double baseline,
+             std::shared_ptr<const sparse::Vocabulary> vocabulary, HybridSlamOptions options);
+  ~HybridSlam();
+  HybridSlam(const HybridSlam&) = delete;
+  HybridSlam& operator=(const HybridSlam&) = delete;
+
+  // image: CV_8UC3 BGR (or CV_8UC1); gray: CV_8UC1; depth: CV_32FC1 metres, 0 = invalid.
+  HybridFrameResult Process(const cv::Mat& image, const cv::Mat& gray, const cv::Mat& depth,
+                            size_t index, double timestamp);
+  void Finish();
+
+  // The system's pose of every processed frame, in processing order.
+  const std::vector<HybridFrameResult>& Results() const { return results_; }
+  std::vector<geometry::SE3> Poses() const;
+  const std::vector<HybridLoopRecord>& Loops() const { return loops_; }
+  const dense::SurfelMap& map() const { return dense_->map(); }
+  const dense::DenseSlam& dense() const { return *dense_; }
+  const sparse::SparseSlam& sparse() const { return *sparse_; }
+  const HybridSlamOptions& options() const { return options_; }
+
+ private:
+  std::vector<sparse::LoopEvent> TakeLoopEvents();
+  void HandleLoop(const sparse::LoopEvent& event, size_t frame_index, HybridLoopRecord* record);
+  // Keeps the dense tracking consistent after the sparse world jumped between the last two
+  // frames (a loop correction that was not, or could not be, applied to the map).
+  void Reanchor(const geometry::SE3& T_sparse_cam_now);
+  std::vector<Eigen::Vector3d> SampleDepth(const cv::Mat& depth) const;
+
+  HybridSlamOptions options_;
+  geometry::PinholeCamera camera_;
+  std::unique_ptr<sparse::SparseSlam> sparse_;
+  std::unique_ptr<dense::DenseSlam> dense_;
+  // Dense world <- sparse world: identity until a loop correction is re-anchored.
+  geometry::SE3 T_dense_sparse_;
+  std::optional<geometry::SE3> last_sparse_, prev_sparse_;  // of the last two frames with a pose
+  std::map<size_t, KeyFrameSamples> keyframe_samples_;     // by frame index
+  std::vector<HybridFrameResult> results_;
+  std::vector<HybridLoopRecord> loops_;
+  std::mutex events_mutex_;
+  std::deque<sparse::LoopEvent> events_;
+};
+
+}  // namespace hsdslam::pipeline

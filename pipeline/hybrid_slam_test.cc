@@ -1,0 +1,153 @@
+#include "pipeline/hybrid_slam.h"
+
+#include <cstdio>
+#include <map>
+#include <memory>
+#include <vector>
+
+#include <gtest/gtest.h>
+
+#include "geometry/umeyama.h"
+#include "io/sequence.h"
+#include "synth/synth.h"
+#include "tests/testing.h"
+
+namespace hsdslam::pipeline {
+namespace {
+
+TEST(HybridSlamOptions, RejectsBadValues) {
+  HybridSlamOptions o;
+  EXPECT_NO_THROW(o.Check());
+  o.constraint_grid_cols = 0;
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+  o = HybridSlamOptions{};
+  o.max_refinement_m = 0.0;
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+  o = HybridSlamOptions{};
+  o.sparse.depth_weight = -1.0;
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+}
+
+TEST(LoopConstraints, CarryEachKeyFramesSamplesFromItsDensePoseToItsCorrectedPose) {
+  const geometry::SE3 T_dense_kf0(geometry::SO3::Exp(geometry::Vec3(0, 0.1, 0)),
+                                  geometry::Vec3(1, 0, 2));
+  const geometry::SE3 T_dense_kf1(geometry::SO3::Exp(geometry::Vec3(0, -0.2, 0)),
+                                  geometry::Vec3(5, 0, 9));
+  std::map<size_t, KeyFrameSamples> samples;
+  samples[10] = {3, T_dense_kf0, {{0, 0, 5}, {1, -1, 8}}};
+  samples[20] = {7, T_dense_kf1, {{0.5, 0.2, 12}}};
+  const std::map<uint64_t, size_t> frame_of_keyframe = {{100, 10}, {101, 20}, {102, 30}};
+  // The loop moved keyframe 101 by 2 m; 100 stays; 102 has no samples; 103 is unknown.
+  const geometry::SE3 T_sparse_kf1 = geometry::SE3(geometry::SO3(), geometry::Vec3(2, 0, 0)) *
+                                     T_dense_kf1;
+  const std::map<uint64_t, geometry::SE3> corrected = {
+      {100, T_dense_kf0}, {101, T_sparse_kf1}, {102, geometry::SE3()}, {103, geometry::SE3()}};
+  const geometry::SE3 T_dense_sparse;  // the worlds agree
+  const auto c = LoopConstraints(corrected, frame_of_keyframe, samples, T_dense_sparse);
+  ASSERT_EQ(c.size(), 3u);
+  for (size_t k = 0; k < 2; ++k) {
+    EXPECT_EQ(c[k].source_time, 3);
+    EXPECT_LT((c[k].source - c[k].target).norm(), 1e-12);  // unmoved: acts as a pin
+    EXPECT_LT((c[k].source - T_dense_kf0 * samples[10].p_cam[k]).norm(), 1e-12);
+  }
+  EXPECT_EQ(c[2].source_time, 7);
+  EXPECT_LT((c[2].target - c[2].source - geometry::Vec3(2, 0, 0)).norm(), 1e-9);
+  // A re-anchored dense world maps the targets with it.
+  const geometry::SE3 offset(geometry::SO3(), geometry::Vec3(0, 0, -1));
+  const auto d = LoopConstraints(corrected, frame_of_keyframe, samples, offset);
+  ASSERT_EQ(d.size(), 3u);
+  EXPECT_LT((d[0].target - c[0].target - geometry::Vec3(0, 0, -1)).norm(), 1e-12);
+}
+
+// A short rendered drive with exact depth, through the files as a user runs it: the sparse pose
+// starts the dense alignment of every frame, and the refined poses stay as accurate as the
+// sparse ones while the map fills up.
+TEST(HybridSlam, RefinesTheSparsePosesOfARenderedDrive) {
+  synth::SynthOptions so;
+  so.preset = synth::Preset::kShort;
+  so.frames = testing::kSanitizerBuild ? 12 : 40;
+  so.width = 320;
+  so.height = 96;
+  so.lidar = false;
+  so.Check();
+  const auto dir = testing::TempDir("drive");
+  synth::WriteSynthSequence(dir, so);
+  const std::unique_ptr<io::Sequence> seq = io::OpenSequence(dir);
+  const size_t n = seq->NumFrames();
+  std::vector<io::Frame> frames;
+  for (size_t i = 0; i < n; ++i) frames.push_back(seq->LoadFrame(i));
+
+  HybridSlamOptions options;
+  options.sparse.depth_weight = 10.0;  // exact depth, as `hsdslam run --depth gt`
+  options.dense.tracker.w_rgb = 0.0f;
+  std::vector<cv::Mat> grays;
+  for (size_t i = 0; i < n && grays.size() < 20; ++i) grays.push_back(frames[i].gray);
+  const sparse::OrbExtractor extractor(options.sparse.orb);
+  auto vocabulary = std::make_shared<const sparse::Vocabulary>(
+      sparse::TrainFromImages(grays, extractor, sparse::VocabularyOptions{}));
+  HybridSlam slam(seq->Camera(), seq->Baseline(), vocabulary, options);
+  size_t refined = 0;
+  for (size_t i = 0; i < n; ++i) {
+    const HybridFrameResult r =
+        slam.Process(frames[i].color, frames[i].gray, frames[i].depth, i, frames[i].timestamp);
+    EXPECT_EQ(r.index, i);
+    refined += r.pose_source == "dense";
+  }
+  slam.Finish();
+
+  ASSERT_EQ(slam.Results().size(), n);
+  std::vector<geometry::Vec3> est, gt, sparse_est, sparse_gt;
+  double path = 0.0;
+  for (const HybridFrameResult& r : slam.Results()) {
+    est.push_back(r.T_world_cam.Translation());
+    gt.push_back(frames[r.index].T_world_cam->Translation());
+    if (gt.size() > 1) path += (gt.back() - gt[gt.size() - 2]).norm();
+  }
+  for (const sparse::TrajectoryEntry& e : slam.sparse().Trajectory()) {
+    sparse_est.push_back(e.T_world_cam.Translation());
+    sparse_gt.push_back(frames[e.index].T_world_cam->Translation());
+  }
+  const double ate = geometry::UmeyamaAlign(est, gt, false).rmse;
+  const double sparse_ate = geometry::UmeyamaAlign(sparse_est, sparse_gt, false).rmse;
+  std::printf("hybrid: %zu frames, %.1f m, %zu refined, ATE %.4f m (sparse alone %.4f m), %zu "
+              "surfels\n",
+              n, path, refined, ate, sparse_ate, slam.map().size());
+  EXPECT_GT(path, 5.0);
+  EXPECT_GE(refined, n * 8 / 10);
+  EXPECT_LT(ate, 0.005 * path);
+  EXPECT_LT(ate, 2.0 * sparse_ate + 0.01);
+  EXPECT_GT(slam.map().CountStable(), 1000u);
+  EXPECT_TRUE(slam.Loops().empty());  // a straight drive has no revisit
+}
+
+TEST(HybridSlam, SurvivesFramesWithoutDepth) {
+  synth::SynthOptions so;
+  so.preset = synth::Preset::kShort;
+  so.frames = 8;
+  so.width = 320;
+  so.height = 96;
+  so.lidar = false;
+  so.Check();
+  const auto dir = testing::TempDir("drive");
+  synth::WriteSynthSequence(dir, so);
+  const std::unique_ptr<io::Sequence> seq = io::OpenSequence(dir);
+  std::vector<cv::Mat> grays;
+  for (size_t i = 0; i < seq->NumFrames(); ++i) grays.push_back(seq->LoadFrame(i).gray);
+  HybridSlamOptions options;
+  const sparse::OrbExtractor extractor(options.sparse.orb);
+  auto vocabulary = std::make_shared<const sparse::Vocabulary>(
+      sparse::TrainFromImages(grays, extractor, sparse::VocabularyOptions{}));
+  HybridSlam slam(seq->Camera(), seq->Baseline(), vocabulary, options);
+  for (size_t i = 0; i < seq->NumFrames(); ++i) {
+    const io::Frame f = seq->LoadFrame(i);
+    // Every other frame has no valid depth: neither side may crash or invent a pose from it.
+    const cv::Mat depth = i % 2 == 1 ? cv::Mat::zeros(f.depth.size(), CV_32FC1) : f.depth;
+    const HybridFrameResult r = slam.Process(f.color, f.gray, depth, i, f.timestamp);
+    EXPECT_TRUE(r.T_world_cam.Translation().allFinite());
+  }
+  slam.Finish();
+  EXPECT_EQ(slam.Results().size(), seq->NumFrames());
+}
+
+}  // namespace
+}  // namespace hsdslam::pipeline
