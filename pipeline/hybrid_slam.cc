@@ -66,8 +66,11 @@ HybridSlam::HybridSlam(const geometry::PinholeCamera& camera, double baseline,
                        std::shared_ptr<const sparse::Vocabulary> vocabulary,
                        HybridSlamOptions options)
     : options_(std::move(options)), camera_(camera) {
-  // The sparse pose is trusted where the dense alignment fails.
+  // The sparse pose is trusted where the dense alignment fails, and the alignment fails when it
+  // moves the sparse pose too far, so a frame is always fused where its output pose says.
   options_.dense.fuse_at_caller_pose = true;
+  options_.dense.tracker.max_translation_jump_m = static_cast<float>(options_.max_refinement_m);
+  options_.dense.tracker.max_rotation_jump_deg = static_cast<float>(options_.max_refinement_deg);
   options_.Check();
   dense_ = std::make_unique<dense::DenseSlam>(camera, options_.dense);
   sparse_ = std::make_unique<sparse::SparseSlam>(camera, baseline, std::move(vocabulary),
@@ -98,7 +101,7 @@ std::vector<Eigen::Vector3d> HybridSlam::SampleDepth(const cv::Mat& depth) const
   const float max_depth = options_.dense.preprocess.max_depth;
   for (int gy = 0; gy < rows; ++gy) {
     for (int gx = 0; gx < cols; ++gx) {
-      // The first valid pixel on a small spiral-free scan around the cell centre.
+      // The first valid pixel of a coarse raster scan around the cell centre.
       const int cu = (2 * gx + 1) * depth.cols / (2 * cols);
       const int cv_ = (2 * gy + 1) * depth.rows / (2 * rows);
       const int r = std::max(1, std::min(depth.cols / cols, depth.rows / rows) / 4);
@@ -126,6 +129,8 @@ HybridFrameResult HybridSlam::Process(const cv::Mat& image, const cv::Mat& gray,
 
   auto t0 = std::chrono::steady_clock::now();
   res.sparse = sparse_->ProcessFrame(gray, depth, index, timestamp);
+  // No depth at all: the dense side sees an empty frame (it neither tracks nor fuses it).
+  const cv::Mat dense_depth = depth.empty() ? cv::Mat::zeros(gray.size(), CV_32FC1) : depth;
   res.ms_sparse = MsSince(t0);
 
   // Loops the sparse side closed up to now: bend the dense map (or re-anchor) before this frame's
@@ -145,18 +150,15 @@ HybridFrameResult HybridSlam::Process(const cv::Mat& image, const cv::Mat& gray,
   std::optional<geometry::SE3> init;
   if (res.sparse.T_world_cam) init = T_dense_sparse_ * *res.sparse.T_world_cam;
   t0 = std::chrono::steady_clock::now();
-  res.dense = dense_->Process(image, depth, init);
+  res.dense = dense_->Process(image, dense_depth, init);
   res.ms_dense = MsSince(t0);
 
   if (!init) {
     res.T_world_cam = res.dense.T_world_cam;
     res.pose_source = "dense-only";
   } else if (res.dense.tracked) {
-    const geometry::SE3 d = init->Inverse() * res.dense.T_world_cam;
-    const bool plausible = d.Translation().norm() <= options_.max_refinement_m &&
-                           d.Rotation().AngleRad() * 180.0 / M_PI <= options_.max_refinement_deg;
-    res.T_world_cam = plausible ? res.dense.T_world_cam : *init;
-    res.pose_source = plausible ? "dense" : "sparse";
+    res.T_world_cam = res.dense.T_world_cam;
+    res.pose_source = "dense";
   } else {
     res.T_world_cam = *init;
     res.pose_source = "sparse";
@@ -167,7 +169,7 @@ HybridFrameResult HybridSlam::Process(const cv::Mat& image, const cv::Mat& gray,
     last_sparse_ = *res.sparse.T_world_cam;
   }
   if (res.sparse.keyframe && (res.dense.fused || res.dense.tracked)) {
-    keyframe_samples_[index] = {res.dense.frame, res.T_world_cam, SampleDepth(depth)};
+    keyframe_samples_[index] = {res.dense.frame, res.T_world_cam, SampleDepth(dense_depth)};
   }
   results_.push_back(res);
   return res;

@@ -42,8 +42,9 @@ struct HybridSlamOptions {
   bool deform_on_loops = true;
   // A dense refinement that moves the sparse pose further than this is not trusted: the frame is
   // fused at the sparse pose instead (the dense alignment slid or locked onto the wrong surface).
-  double max_refinement_m = 0.5;
-  double max_refinement_deg = 5.0;
+  // They replace the dense tracker's own jump limits (TrackerOptions::max_*_jump_*).
+  double max_refinement_m = 0.3;
+  double max_refinement_deg = 30.0;
   // Depth samples kept per keyframe for loop constraints (a grid of cols x rows cells, one valid
   // pixel each).
   int constraint_grid_cols = 4;

@@ -116,7 +116,8 @@ TEST(HybridSlam, RefinesTheSparsePosesOfARenderedDrive) {
   EXPECT_GE(refined, n * 8 / 10);
   EXPECT_LT(ate, 0.005 * path);
   EXPECT_LT(ate, 2.0 * sparse_ate + 0.01);
-  EXPECT_GT(slam.map().CountStable(), 1000u);
+  // Surfels become stable after 10 observations: few in the sanitizers' 12 frames.
+  EXPECT_GT(slam.map().CountStable(), testing::kSanitizerBuild ? 100u : 1000u);
   EXPECT_TRUE(slam.Loops().empty());  // a straight drive has no revisit
 }
 
@@ -141,7 +142,9 @@ TEST(HybridSlam, SurvivesFramesWithoutDepth) {
   for (size_t i = 0; i < seq->NumFrames(); ++i) {
     const io::Frame f = seq->LoadFrame(i);
     // Every other frame has no valid depth: neither side may crash or invent a pose from it.
-    const cv::Mat depth = i % 2 == 1 ? cv::Mat::zeros(f.depth.size(), CV_32FC1) : f.depth;
+    // Every third frame has none at all.
+    cv::Mat depth = i % 2 == 1 ? cv::Mat::zeros(f.depth.size(), CV_32FC1) : f.depth;
+    if (i % 3 == 2) depth = cv::Mat();
     const HybridFrameResult r = slam.Process(f.color, f.gray, depth, i, f.timestamp);
     EXPECT_TRUE(r.T_world_cam.Translation().allFinite());
   }

@@ -109,26 +109,17 @@ int RunHybrid(const RunArgs& args) {
   size_t unreadable = 0;
   ProgressBar progress("run", end - args.first);
   for (size_t i = args.first; i < end; ++i) {
-    const auto t0 = std::chrono::steady_clock::now();
-    io::Frame frame;
-    try {
-      frame = seq->LoadFrame(i);
-    } catch (const io::IoError& e) {
-      spdlog::warn("frame {}: {} (skipped)", i, e.what());
+    std::optional<FrameWithDepth> loaded = LoadFrameWithDepth(*seq, *depth_source, i);
+    if (!loaded) {
       ++unreadable;
       progress.Update(i + 1 - args.first);
       continue;
     }
-    const double load_ms = MsSince(t0);
-    const auto t1 = std::chrono::steady_clock::now();
-    depth::DepthMap dm = depth_source->ComputeFrame(*seq, frame);
-    if (!dm.valid) dm.depth = cv::Mat();
-    const double depth_ms = MsSince(t1);
+    const io::Frame& frame = loaded->frame;
+    const double load_ms = loaded->load_ms, depth_ms = loaded->depth_ms;
     const cv::Mat& image = frame.color.empty() ? frame.gray : frame.color;
-    cv::Mat depth = dm.depth;
-    if (depth.empty()) depth = cv::Mat::zeros(frame.gray.size(), CV_32FC1);
     const pipeline::HybridFrameResult r =
-        slam.Process(image, frame.gray, depth, i, frame.timestamp);
+        slam.Process(image, frame.gray, loaded->depth, i, frame.timestamp);
     ++sources[r.pose_source];
     ++states[sparse::TrackingStateName(r.sparse.state)];
     const dense::DenseFrameResult& d = r.dense;

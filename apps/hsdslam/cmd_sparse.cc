@@ -98,23 +98,16 @@ int RunSparse(const SparseArgs& args) {
   double track_total_ms = 0;
   ProgressBar progress("sparse", end - args.first);
   for (size_t i = args.first; i < end; ++i) {
-    const auto t0 = std::chrono::steady_clock::now();
-    io::Frame frame;
-    try {
-      frame = seq->LoadFrame(i);
-    } catch (const io::IoError& e) {
-      // One unreadable frame must not end the run: the tracker just never sees it.
-      spdlog::warn("frame {}: {} (skipped)", i, e.what());
+    std::optional<FrameWithDepth> loaded = LoadFrameWithDepth(*seq, *depth_source, i);
+    if (!loaded) {  // the tracker just never sees it
       ++unreadable;
       progress.Update(i + 1 - args.first);
       continue;
     }
-    const double load_ms = MsSince(t0);
-    const auto t1 = std::chrono::steady_clock::now();
-    depth::DepthMap dm = depth_source->ComputeFrame(*seq, frame);
-    if (!dm.valid) dm.depth = cv::Mat();
-    const double depth_ms = MsSince(t1);
-    const sparse::FrameResult r = slam.ProcessFrame(frame.gray, dm.depth, i, frame.timestamp);
+    const io::Frame& frame = loaded->frame;
+    const double load_ms = loaded->load_ms, depth_ms = loaded->depth_ms;
+    const sparse::FrameResult r =
+        slam.ProcessFrame(frame.gray, loaded->depth, i, frame.timestamp);
     track_total_ms += r.total_ms;
     for (const auto& w : r.warnings) {
       // Repeated problems are reported a few times, then only counted.
