@@ -28,6 +28,15 @@ add_dependencies(cli_eval_surface_tests hsdslam)
 gtest_discover_tests(cli_eval_surface_tests DISCOVERY_TIMEOUT 60
   PROPERTIES ENVIRONMENT "HSDSLAM_SHARED=${HSDSLAM_SHARED_DIR}")
 
+# `hsdslam run` (the hybrid system) end to end on a drive the program renders.
+add_executable(cli_run_tests cli_run_test.cc)
+target_link_libraries(cli_run_tests PRIVATE hsdslam_testing GTest::gtest_main
+  nlohmann_json::nlohmann_json hsdslam_options)
+target_compile_definitions(cli_run_tests PRIVATE HSDSLAM_BINARY="$<TARGET_FILE:hsdslam>")
+add_dependencies(cli_run_tests hsdslam)
+gtest_discover_tests(cli_run_tests DISCOVERY_TIMEOUT 60
+  PROPERTIES ENVIRONMENT "HSDSLAM_SHARED=${HSDSLAM_SHARED_DIR}")
+
 # The sparse tracker on a drive the project renders itself (exact depth).
 add_executable(sparse_rendered_tests sparse_rendered_test.cc)
 target_link_libraries(sparse_rendered_tests PRIVATE hsdslam::sparse hsdslam::synth hsdslam::io hsdslam_testing

@@ -1,6 +1,4 @@
 // System tests of `hsdslam eval` and `hsdslam eval-depth`: the program as a user runs it.
-#include <sys/wait.h>
-
 #include <array>
 #include <cstdio>
 #include <fstream>
@@ -9,35 +7,16 @@
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
+#include "tests/cli.h"
 #include "tests/testing.h"
 
 namespace hsdslam {
 namespace {
 
-struct Result {
-  int code = -1;
-  std::string output;  // stdout and stderr together
-};
-
-Result RunHsdslam(const std::string& args) {
-  const std::string cmd = std::string(HSDSLAM_BINARY) + " " + args + " 2>&1";
-  Result r;
-  FILE* pipe = popen(cmd.c_str(), "r");
-  if (pipe == nullptr) return r;
-  std::array<char, 4096> buf{};
-  size_t n = 0;
-  while ((n = std::fread(buf.data(), 1, buf.size(), pipe)) > 0) r.output.append(buf.data(), n);
-  const int status = pclose(pipe);
-  r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  return r;
-}
-
-std::string Quote(const std::filesystem::path& p) { return "'" + p.string() + "'"; }
-
-nlohmann::json ReadJson(const std::filesystem::path& file) {
-  std::ifstream in(file);
-  return nlohmann::json::parse(in);
-}
+using testing::Quote;
+using testing::ReadJson;
+using testing::RunHsdslam;
+using Result = testing::CliResult;
 
 TEST(CliEval, HelpHasAnExample) {
   for (const char* sub : {"eval", "eval-depth"}) {

@@ -1,0 +1,70 @@
+// System tests of `hsdslam run`, the hybrid system: the program as a user runs it, on a drive the
+// program renders itself.
+#include <filesystem>
+#include <fstream>
+#include <string>
+
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+
+#include "tests/cli.h"
+#include "tests/testing.h"
+
+namespace hsdslam {
+namespace {
+
+using testing::Quote;
+using testing::ReadJson;
+using testing::RunHsdslam;
+
+size_t CountLines(const std::filesystem::path& file) {
+  std::ifstream in(file);
+  size_t n = 0;
+  for (std::string line; std::getline(in, line);) ++n;
+  return n;
+}
+
+TEST(CliRun, HelpHasAnExample) {
+  const testing::CliResult r = RunHsdslam("run --help");
+  EXPECT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("Example"), std::string::npos) << r.output;
+}
+
+TEST(CliRun, WritesTheTrajectoryMapAndSummaryOfARenderedDrive) {
+  const auto dir = testing::TempDir("run");
+  const int frames = testing::kSanitizerBuild ? 10 : 30;
+  testing::CliResult r = RunHsdslam("synth --preset short --frames " + std::to_string(frames) +
+                                    " --size 320x96 --no-lidar --out " + Quote(dir / "seq"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  r = RunHsdslam("run " + Quote(dir / "seq") + " --depth gt --out " + Quote(dir / "out"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  for (const char* f : {"trajectory.tum", "trajectory.kitti", "sparse_trajectory.tum", "map.ply",
+                        "loops.csv", "timing.csv", "summary.json", "render_final.png"}) {
+    EXPECT_TRUE(std::filesystem::exists(dir / "out" / f)) << f;
+  }
+  EXPECT_EQ(CountLines(dir / "out" / "trajectory.kitti"), static_cast<size_t>(frames));
+  EXPECT_EQ(CountLines(dir / "out" / "timing.csv"), static_cast<size_t>(frames) + 1);
+  EXPECT_EQ(CountLines(dir / "out" / "loops.csv"), 1u);  // the header: no revisit
+  const nlohmann::json s = ReadJson(dir / "out" / "summary.json");
+  EXPECT_EQ(s["frames"].get<int>(), frames);
+  EXPECT_EQ(s["depth_source"].get<std::string>(), "gt");
+  EXPECT_DOUBLE_EQ(s["depth_weight"].get<double>(), 10.0);
+  EXPECT_GT(s["stable_surfels"].get<int>(), 0);
+  ASSERT_TRUE(s.contains("ate_se3_rmse_m")) << s.dump();
+  EXPECT_LT(s["ate_se3_rmse_m"].get<double>(), 0.2);
+  EXPECT_GT(s["pose_source"].value("dense", 0), frames / 2);
+}
+
+TEST(CliRun, BadInputIsOneErrorLineAndNonZeroExit) {
+  const auto dir = testing::TempDir("bad");
+  testing::CliResult r =
+      RunHsdslam("run " + Quote(dir / "missing") + " --depth gt --out " + Quote(dir / "out"));
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("error:"), std::string::npos) << r.output;
+  r = RunHsdslam("run " + Quote(dir) + " --depth gt --out " + Quote(dir / "out") +
+                 " --depth-weight -1");
+  EXPECT_NE(r.code, 0) << r.output;
+}
+
+}  // namespace
+}  // namespace hsdslam
