@@ -54,9 +54,6 @@ void HybridSlamOptions::Check() const {
   sparse.Check();
   dense.Check();
   deformation.Check();
-  if (!(max_refinement_m > 0) || !(max_refinement_deg > 0)) {
-    throw std::invalid_argument("pipeline: max_refinement_m and max_refinement_deg must be > 0");
-  }
   if (constraint_grid_cols < 1 || constraint_grid_rows < 1) {
     throw std::invalid_argument("pipeline: the constraint grid needs at least 1 x 1 cells");
   }
@@ -66,11 +63,9 @@ HybridSlam::HybridSlam(const geometry::PinholeCamera& camera, double baseline,
                        std::shared_ptr<const sparse::Vocabulary> vocabulary,
                        HybridSlamOptions options)
     : options_(std::move(options)), camera_(camera) {
-  // The sparse pose is trusted where the dense alignment fails, and the alignment fails when it
-  // moves the sparse pose too far, so a frame is always fused where its output pose says.
+  // The sparse pose is trusted where the dense alignment fails (which includes moving the sparse
+  // pose beyond the tracker's jump limits), so a frame is always fused where its output pose says.
   options_.dense.fuse_at_caller_pose = true;
-  options_.dense.tracker.max_translation_jump_m = static_cast<float>(options_.max_refinement_m);
-  options_.dense.tracker.max_rotation_jump_deg = static_cast<float>(options_.max_refinement_deg);
   options_.Check();
   dense_ = std::make_unique<dense::DenseSlam>(camera, options_.dense);
   sparse_ = std::make_unique<sparse::SparseSlam>(camera, baseline, std::move(vocabulary),

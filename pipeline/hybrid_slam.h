@@ -6,17 +6,16 @@
 // loop pose pairs; neither includes the other, this module composes them.
 #pragma once
 
+#include <Eigen/Core>
 #include <cstdint>
 #include <deque>
 #include <map>
 #include <memory>
 #include <mutex>
+#include <opencv2/core.hpp>
 #include <optional>
 #include <string>
 #include <vector>
-
-#include <Eigen/Core>
-#include <opencv2/core.hpp>
 
 #include "dense/deformation_graph.h"
 #include "dense/dense_slam.h"
@@ -36,15 +35,12 @@ dense::DeformationGraphOptions LoopDeformationOptions();
 
 struct HybridSlamOptions {
   sparse::SparseSlamOptions sparse;
+  // A dense refinement that moves the sparse pose further than the tracker's jump limits
+  // (dense.tracker.max_*_jump_*) counts as failed, and the frame is fused at the sparse pose.
   dense::DenseSlamOptions dense;
   dense::DeformationGraphOptions deformation = LoopDeformationOptions();
   // false: a sparse loop only re-anchors the dense tracking (the map is not bent).
   bool deform_on_loops = true;
-  // A dense refinement that moves the sparse pose further than this is not trusted: the frame is
-  // fused at the sparse pose instead (the dense alignment slid or locked onto the wrong surface).
-  // They replace the dense tracker's own jump limits (TrackerOptions::max_*_jump_*).
-  double max_refinement_m = 0.3;
-  double max_refinement_deg = 30.0;
   // Depth samples kept per keyframe for loop constraints (a grid of cols x rows cells, one valid
   // pixel each).
   int constraint_grid_cols = 4;
@@ -54,8 +50,8 @@ struct HybridSlamOptions {
 
 // Depth samples of one keyframe, for the constraints of later loops.
 struct KeyFrameSamples {
-  int dense_time = 0;          // the dense frame number it was fused at (the surfels' time)
-  geometry::SE3 T_dense_cam;   // where the dense map placed it (bent with the map)
+  int dense_time = 0;                  // the dense frame number it was fused at (the surfels' time)
+  geometry::SE3 T_dense_cam;           // where the dense map placed it (bent with the map)
   std::vector<Eigen::Vector3d> p_cam;  // depth samples in its camera frame
 };
 
@@ -65,8 +61,7 @@ struct KeyFrameSamples {
 std::vector<dense::DeformationConstraint> LoopConstraints(
     const std::map<uint64_t, geometry::SE3>& T_sparse_kf_by_id,
     const std::map<uint64_t, size_t>& frame_of_keyframe,
-    const std::map<size_t, KeyFrameSamples>& samples_by_frame,
-    const geometry::SE3& T_dense_sparse);
+    const std::map<size_t, KeyFrameSamples>& samples_by_frame, const geometry::SE3& T_dense_sparse);
 
 struct HybridFrameResult {
   size_t index = 0;
@@ -131,7 +126,7 @@ class HybridSlam {
   // Dense world <- sparse world: identity until a loop correction is re-anchored.
   geometry::SE3 T_dense_sparse_;
   std::optional<geometry::SE3> last_sparse_, prev_sparse_;  // of the last two frames with a pose
-  std::map<size_t, KeyFrameSamples> keyframe_samples_;     // by frame index
+  std::map<size_t, KeyFrameSamples> keyframe_samples_;      // by frame index
   std::vector<HybridFrameResult> results_;
   std::vector<HybridLoopRecord> loops_;
   std::mutex events_mutex_;

@@ -1,11 +1,11 @@
 #include "pipeline/hybrid_slam.h"
 
+#include <gtest/gtest.h>
+
 #include <cstdio>
 #include <map>
 #include <memory>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "geometry/umeyama.h"
 #include "io/sequence.h"
@@ -21,7 +21,7 @@ TEST(HybridSlamOptions, RejectsBadValues) {
   o.constraint_grid_cols = 0;
   EXPECT_THROW(o.Check(), std::invalid_argument);
   o = HybridSlamOptions{};
-  o.max_refinement_m = 0.0;
+  o.dense.tracker.max_translation_jump_m = 0.0f;  // the refinement gate
   EXPECT_THROW(o.Check(), std::invalid_argument);
   o = HybridSlamOptions{};
   o.sparse.depth_weight = -1.0;
@@ -38,8 +38,8 @@ TEST(LoopConstraints, CarryEachKeyFramesSamplesFromItsDensePoseToItsCorrectedPos
   samples[20] = {7, T_dense_kf1, {{0.5, 0.2, 12}}};
   const std::map<uint64_t, size_t> frame_of_keyframe = {{100, 10}, {101, 20}, {102, 30}};
   // The loop moved keyframe 101 by 2 m; 100 stays; 102 has no samples; 103 is unknown.
-  const geometry::SE3 T_sparse_kf1 = geometry::SE3(geometry::SO3(), geometry::Vec3(2, 0, 0)) *
-                                     T_dense_kf1;
+  const geometry::SE3 T_sparse_kf1 =
+      geometry::SE3(geometry::SO3(), geometry::Vec3(2, 0, 0)) * T_dense_kf1;
   const std::map<uint64_t, geometry::SE3> corrected = {
       {100, T_dense_kf0}, {101, T_sparse_kf1}, {102, geometry::SE3()}, {103, geometry::SE3()}};
   const geometry::SE3 T_dense_sparse;  // the worlds agree
@@ -59,33 +59,48 @@ TEST(LoopConstraints, CarryEachKeyFramesSamplesFromItsDensePoseToItsCorrectedPos
   EXPECT_LT((d[0].target - c[0].target - geometry::Vec3(0, 0, -1)).norm(), 1e-12);
 }
 
-// A short rendered drive with exact depth, through the files as a user runs it: the sparse pose
-// starts the dense alignment of every frame, and the refined poses stay as accurate as the
-// sparse ones while the map fills up.
-TEST(HybridSlam, RefinesTheSparsePosesOfARenderedDrive) {
+// A `short`-preset drive rendered at 320x96 into the running test's scratch folder and read back
+// as a user's run reads it, with a vocabulary trained on its first 20 frames.
+struct RenderedDrive {
+  std::unique_ptr<io::Sequence> seq;
+  std::vector<io::Frame> frames;
+  std::shared_ptr<const sparse::Vocabulary> vocabulary;
+};
+
+RenderedDrive RenderDrive(size_t num_frames, const sparse::OrbExtractorOptions& orb) {
   synth::SynthOptions so;
   so.preset = synth::Preset::kShort;
-  so.frames = testing::kSanitizerBuild ? 12 : 40;
+  so.frames = num_frames;
   so.width = 320;
   so.height = 96;
   so.lidar = false;
   so.Check();
   const auto dir = testing::TempDir("drive");
   synth::WriteSynthSequence(dir, so);
-  const std::unique_ptr<io::Sequence> seq = io::OpenSequence(dir);
-  const size_t n = seq->NumFrames();
-  std::vector<io::Frame> frames;
-  for (size_t i = 0; i < n; ++i) frames.push_back(seq->LoadFrame(i));
+  RenderedDrive d;
+  d.seq = io::OpenSequence(dir);
+  for (size_t i = 0; i < d.seq->NumFrames(); ++i) d.frames.push_back(d.seq->LoadFrame(i));
+  std::vector<cv::Mat> grays;
+  for (size_t i = 0; i < d.frames.size() && grays.size() < 20; ++i) {
+    grays.push_back(d.frames[i].gray);
+  }
+  const sparse::OrbExtractor extractor(orb);
+  d.vocabulary = std::make_shared<const sparse::Vocabulary>(
+      sparse::TrainFromImages(grays, extractor, sparse::VocabularyOptions{}));
+  return d;
+}
 
+// A short rendered drive with exact depth, through the files as a user runs it: the sparse pose
+// starts the dense alignment of every frame, and the refined poses stay as accurate as the
+// sparse ones while the map fills up.
+TEST(HybridSlam, RefinesTheSparsePosesOfARenderedDrive) {
   HybridSlamOptions options;
   options.sparse.depth_weight = 10.0;  // exact depth, as `hsdslam run --depth gt`
   options.dense.tracker.w_rgb = 0.0f;
-  std::vector<cv::Mat> grays;
-  for (size_t i = 0; i < n && grays.size() < 20; ++i) grays.push_back(frames[i].gray);
-  const sparse::OrbExtractor extractor(options.sparse.orb);
-  auto vocabulary = std::make_shared<const sparse::Vocabulary>(
-      sparse::TrainFromImages(grays, extractor, sparse::VocabularyOptions{}));
-  HybridSlam slam(seq->Camera(), seq->Baseline(), vocabulary, options);
+  const RenderedDrive drive = RenderDrive(testing::kSanitizerBuild ? 12 : 40, options.sparse.orb);
+  const std::vector<io::Frame>& frames = drive.frames;
+  const size_t n = frames.size();
+  HybridSlam slam(drive.seq->Camera(), drive.seq->Baseline(), drive.vocabulary, options);
   size_t refined = 0;
   for (size_t i = 0; i < n; ++i) {
     const HybridFrameResult r =
@@ -109,9 +124,10 @@ TEST(HybridSlam, RefinesTheSparsePosesOfARenderedDrive) {
   }
   const double ate = geometry::UmeyamaAlign(est, gt, false).rmse;
   const double sparse_ate = geometry::UmeyamaAlign(sparse_est, sparse_gt, false).rmse;
-  std::printf("hybrid: %zu frames, %.1f m, %zu refined, ATE %.4f m (sparse alone %.4f m), %zu "
-              "surfels\n",
-              n, path, refined, ate, sparse_ate, slam.map().size());
+  std::printf(
+      "hybrid: %zu frames, %.1f m, %zu refined, ATE %.4f m (sparse alone %.4f m), %zu "
+      "surfels\n",
+      n, path, refined, ate, sparse_ate, slam.map().size());
   EXPECT_GT(path, 5.0);
   EXPECT_GE(refined, n * 8 / 10);
   EXPECT_LT(ate, 0.005 * path);
@@ -122,25 +138,11 @@ TEST(HybridSlam, RefinesTheSparsePosesOfARenderedDrive) {
 }
 
 TEST(HybridSlam, SurvivesFramesWithoutDepth) {
-  synth::SynthOptions so;
-  so.preset = synth::Preset::kShort;
-  so.frames = 8;
-  so.width = 320;
-  so.height = 96;
-  so.lidar = false;
-  so.Check();
-  const auto dir = testing::TempDir("drive");
-  synth::WriteSynthSequence(dir, so);
-  const std::unique_ptr<io::Sequence> seq = io::OpenSequence(dir);
-  std::vector<cv::Mat> grays;
-  for (size_t i = 0; i < seq->NumFrames(); ++i) grays.push_back(seq->LoadFrame(i).gray);
   HybridSlamOptions options;
-  const sparse::OrbExtractor extractor(options.sparse.orb);
-  auto vocabulary = std::make_shared<const sparse::Vocabulary>(
-      sparse::TrainFromImages(grays, extractor, sparse::VocabularyOptions{}));
-  HybridSlam slam(seq->Camera(), seq->Baseline(), vocabulary, options);
-  for (size_t i = 0; i < seq->NumFrames(); ++i) {
-    const io::Frame f = seq->LoadFrame(i);
+  const RenderedDrive drive = RenderDrive(8, options.sparse.orb);
+  HybridSlam slam(drive.seq->Camera(), drive.seq->Baseline(), drive.vocabulary, options);
+  for (size_t i = 0; i < drive.frames.size(); ++i) {
+    const io::Frame& f = drive.frames[i];
     // Every other frame has no valid depth: neither side may crash or invent a pose from it.
     // Every third frame has none at all.
     cv::Mat depth = i % 2 == 1 ? cv::Mat::zeros(f.depth.size(), CV_32FC1) : f.depth;
@@ -149,7 +151,7 @@ TEST(HybridSlam, SurvivesFramesWithoutDepth) {
     EXPECT_TRUE(r.T_world_cam.Translation().allFinite());
   }
   slam.Finish();
-  EXPECT_EQ(slam.Results().size(), seq->NumFrames());
+  EXPECT_EQ(slam.Results().size(), drive.frames.size());
 }
 
 }  // namespace

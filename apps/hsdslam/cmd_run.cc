@@ -1,17 +1,17 @@
 // `hsdslam run SEQUENCE --out DIR [--depth SOURCE]`: the hybrid system. The sparse tracker's pose
 // starts the dense frame-to-model alignment, the refined pose fuses the frame into the surfel
 // map, and sparse loop closures bend the map through a deformation graph.
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
+
 #include <algorithm>
 #include <chrono>
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <fmt/format.h>
-#include <nlohmann/json.hpp>
-#include <spdlog/spdlog.h>
 
 #include "apps/hsdslam/commands.h"
 #include "apps/hsdslam/depth_cli.h"
@@ -35,18 +35,13 @@ namespace fs = std::filesystem;
 struct RunArgs {
   std::string sequence;
   std::string out;
-  size_t frames = 0;  // 0 = all
-  size_t first = 0;
-  std::string vocab;
-  size_t vocab_frames = 20;
-  int features = 0;  // 0: 1000 below 1000 px width, else 2000
-  double depth_weight = 0.0;  // 0: by depth source
   float max_depth = dense::DenseSlamOptions{}.prediction_max_depth;
   float icp_max_rms = dense::TrackerOptions{}.max_icp_rms_m;
   int node_every = pipeline::LoopDeformationOptions().node_every_n_surfels;
   bool no_loops = false;
   bool no_deform = false;
   bool no_render = false;
+  SparseCliOptions sparse;
   DepthCliOptions depth;
 };
 
@@ -64,23 +59,14 @@ double Median(std::vector<double> v) {
 int RunHybrid(const RunArgs& args) {
   const auto t_start = std::chrono::steady_clock::now();
   const std::unique_ptr<io::Sequence> seq = io::OpenSequence(args.sequence);
-  if (seq->NumFrames() == 0) throw io::IoError(seq->Root(), "the sequence has no frames");
-  if (args.first >= seq->NumFrames()) {
-    throw std::invalid_argument(
-        fmt::format("--first {} is past the last frame ({})", args.first, seq->NumFrames() - 1));
-  }
-  const size_t end =
-      args.frames == 0 ? seq->NumFrames() : std::min(seq->NumFrames(), args.first + args.frames);
+  const size_t end = CheckedEndFrame(*seq, args.sparse);
   const std::unique_ptr<depth::DepthSource> depth_source = MakeDepthSourceFromCli(args.depth, *seq);
   const fs::path out = args.out;
   fs::create_directories(out);
 
   const geometry::PinholeCamera camera = seq->Camera();
   pipeline::HybridSlamOptions options;
-  options.sparse.orb.num_features =
-      args.features > 0 ? args.features : (camera.width() > 1000 ? 2000 : 1000);
-  options.sparse.depth_weight =
-      args.depth_weight > 0 ? args.depth_weight : DefaultDepthWeight(depth_source->Name());
+  ApplySparseCliOptions(args.sparse, camera, depth_source->Name(), &options.sparse);
   options.sparse.tracking.fps = seq->RateHz() > 0 ? seq->RateHz() : 30.0;
   options.sparse.loops.enabled = !args.no_loops;
   // The dense side as `hsdslam dense` runs it (ICP only: colour is not registered to depth on
@@ -93,8 +79,9 @@ int RunHybrid(const RunArgs& args) {
   options.deformation.node_every_n_surfels = args.node_every;
   options.Check();
 
-  const VocabularyChoice vocab = LoadOrTrainVocabulary(args.vocab, *seq, args.first, end,
-                                                       args.vocab_frames, options.sparse.orb);
+  const VocabularyChoice vocab =
+      LoadOrTrainVocabulary(args.sparse.vocab, *seq, args.sparse.first, end,
+                            args.sparse.vocab_frames, options.sparse.orb);
   spdlog::info("vocabulary: {} words ({}), {:.0f} ms", vocab.vocabulary->NumWords(), vocab.origin,
                vocab.ms);
   pipeline::HybridSlam slam(camera, seq->Baseline(), vocab.vocabulary, options);
@@ -107,12 +94,12 @@ int RunHybrid(const RunArgs& args) {
   std::map<std::string, size_t> sources, states;
   std::vector<double> t_total, t_sparse, t_dense, t_depth;
   size_t unreadable = 0;
-  ProgressBar progress("run", end - args.first);
-  for (size_t i = args.first; i < end; ++i) {
+  ProgressBar progress("run", end - args.sparse.first);
+  for (size_t i = args.sparse.first; i < end; ++i) {
     std::optional<FrameWithDepth> loaded = LoadFrameWithDepth(*seq, *depth_source, i);
     if (!loaded) {
       ++unreadable;
-      progress.Update(i + 1 - args.first);
+      progress.Update(i + 1 - args.sparse.first);
       continue;
     }
     const io::Frame& frame = loaded->frame;
@@ -135,7 +122,7 @@ int RunHybrid(const RunArgs& args) {
         d.tracked ? 1 : 0, d.fused ? 1 : 0, r.sparse.keyframe ? 1 : 0, r.loops_applied, load_ms,
         depth_ms, r.ms_sparse, r.ms_dense, d.ms_tracking, d.ms_prediction, d.ms_fusion, r.ms_loop,
         total, d.surfels);
-    progress.Update(i + 1 - args.first);
+    progress.Update(i + 1 - args.sparse.first);
   }
   progress.Finish();
   slam.Finish();
@@ -188,15 +175,14 @@ int RunHybrid(const RunArgs& args) {
   nlohmann::json summary;
   summary["sequence"] = seq->Root().string();
   summary["format"] = seq->Format();
-  summary["frames"] = end - args.first;
-  summary["first_frame"] = args.first;
+  summary["frames"] = end - args.sparse.first;
+  summary["first_frame"] = args.sparse.first;
   summary["frames_unreadable"] = unreadable;
   summary["frames_with_pose"] = est.poses.size();
   summary["depth_source"] = depth_source->Name();
   summary["depth_weight"] = options.sparse.depth_weight;
-  summary["vocabulary"] = {{"origin", vocab.origin},
-                           {"words", vocab.vocabulary->NumWords()},
-                           {"build_ms", vocab.ms}};
+  summary["vocabulary"] = {
+      {"origin", vocab.origin}, {"words", vocab.vocabulary->NumWords()}, {"build_ms", vocab.ms}};
   summary["pose_source"] = sources;
   summary["sparse_states"] = states;
   summary["keyframes"] = slam.sparse().NumKeyFrames();
@@ -253,21 +239,7 @@ void AddRunCommand(CLI::App& app) {
       ->required();
   sub->add_option("--out", args->out, "Output folder")->required();
   AddDepthOptions(*sub, args->depth);
-  sub->add_option("--frames", args->frames, "Number of frames to process (0 = all)")
-      ->capture_default_str();
-  sub->add_option("--first", args->first, "First frame to process")->capture_default_str();
-  sub->add_option("--vocab", args->vocab, "Vocabulary file (default: trained on the first frames)");
-  sub->add_option("--vocab-frames", args->vocab_frames,
-                  "Frames used to train the vocabulary when --vocab is not given")
-      ->check(CLI::PositiveNumber)
-      ->capture_default_str();
-  sub->add_option("--features", args->features,
-                  "ORB features per frame (0: 1000, or 2000 for images wider than 1000 px)")
-      ->capture_default_str();
-  sub->add_option("--depth-weight", args->depth_weight,
-                  "Trust in depth in the sparse BA (0: 10 for --depth gt, else 1)")
-      ->check(CLI::NonNegativeNumber)
-      ->capture_default_str();
+  AddSparseCliOptions(*sub, args->sparse);
   sub->add_option("--depth-cutoff", args->max_depth, "Fuse and track only depth up to this (m)")
       ->capture_default_str();
   sub->add_option("--icp-max-rms", args->icp_max_rms,

@@ -12,8 +12,8 @@
 #include <string>
 
 #include "apps/hsdslam/commands.h"
-#include "apps/hsdslam/json_file.h"
 #include "apps/hsdslam/depth_cli.h"
+#include "apps/hsdslam/json_file.h"
 #include "apps/hsdslam/progress.h"
 #include "apps/hsdslam/sparse_cli.h"
 #include "eval/trajectory_metrics.h"
@@ -30,17 +30,12 @@ namespace {
 struct SparseArgs {
   std::string sequence;
   std::string out;
-  size_t frames = 0;  // 0 = all
-  size_t first = 0;
-  std::string vocab;
-  size_t vocab_frames = 20;
-  int features = 0;  // 0: 1000 below 1000 px width, else 2000
   double th_depth = 40.0;
   double depth_edge = 0.0;
-  double depth_weight = 0.0;  // 0: by depth source (DefaultDepthWeight)
   double baseline = 0.0;  // 0: the sequence's own, else the virtual bf = 40
   bool free_running = false;
   bool no_loops = false;
+  SparseCliOptions sparse;
   DepthCliOptions depth;
 };
 
@@ -51,33 +46,24 @@ double MsSince(std::chrono::steady_clock::time_point t0) {
 int RunSparse(const SparseArgs& args) {
   const auto t_start = std::chrono::steady_clock::now();
   const std::unique_ptr<io::Sequence> seq = io::OpenSequence(args.sequence);
-  if (seq->NumFrames() == 0) throw io::IoError(seq->Root(), "the sequence has no frames");
-  if (args.first >= seq->NumFrames()) {
-    throw std::invalid_argument(
-        fmt::format("--first {} is past the last frame ({})", args.first, seq->NumFrames() - 1));
-  }
-  const size_t end =
-      args.frames == 0 ? seq->NumFrames() : std::min(seq->NumFrames(), args.first + args.frames);
+  const size_t end = CheckedEndFrame(*seq, args.sparse);
   const std::unique_ptr<depth::DepthSource> depth_source = MakeDepthSourceFromCli(args.depth, *seq);
   const std::filesystem::path out = args.out;
   std::filesystem::create_directories(out);
 
   sparse::SparseSlamOptions options;
   const geometry::PinholeCamera camera = seq->Camera();
-  options.orb.num_features =
-      args.features > 0 ? args.features : (camera.width() > 1000 ? 2000 : 1000);
   options.th_depth = args.th_depth;
   options.depth_edge_threshold = args.depth_edge;
-  options.depth_weight =
-      args.depth_weight > 0 ? args.depth_weight : DefaultDepthWeight(depth_source->Name());
+  ApplySparseCliOptions(args.sparse, camera, depth_source->Name(), &options);
   options.tracking.fps = seq->RateHz() > 0 ? seq->RateHz() : 30.0;
   options.deterministic = !args.free_running;
   options.loops.enabled = !args.no_loops;
   options.Check();
 
   // The vocabulary: the user's file, or trained on the first frames of this run.
-  const VocabularyChoice vocab = LoadOrTrainVocabulary(args.vocab, *seq, args.first, end,
-                                                       args.vocab_frames, options.orb);
+  const VocabularyChoice vocab = LoadOrTrainVocabulary(args.sparse.vocab, *seq, args.sparse.first,
+                                                       end, args.sparse.vocab_frames, options.orb);
   const std::shared_ptr<const sparse::Vocabulary>& vocabulary = vocab.vocabulary;
   const std::string& vocab_origin = vocab.origin;
   const double vocab_ms = vocab.ms;
@@ -96,18 +82,17 @@ int RunSparse(const SparseArgs& args) {
   std::map<std::string, size_t> warning_counts;
   size_t unreadable = 0;
   double track_total_ms = 0;
-  ProgressBar progress("sparse", end - args.first);
-  for (size_t i = args.first; i < end; ++i) {
+  ProgressBar progress("sparse", end - args.sparse.first);
+  for (size_t i = args.sparse.first; i < end; ++i) {
     std::optional<FrameWithDepth> loaded = LoadFrameWithDepth(*seq, *depth_source, i);
     if (!loaded) {  // the tracker just never sees it
       ++unreadable;
-      progress.Update(i + 1 - args.first);
+      progress.Update(i + 1 - args.sparse.first);
       continue;
     }
     const io::Frame& frame = loaded->frame;
     const double load_ms = loaded->load_ms, depth_ms = loaded->depth_ms;
-    const sparse::FrameResult r =
-        slam.ProcessFrame(frame.gray, loaded->depth, i, frame.timestamp);
+    const sparse::FrameResult r = slam.ProcessFrame(frame.gray, loaded->depth, i, frame.timestamp);
     track_total_ms += r.total_ms;
     for (const auto& w : r.warnings) {
       // Repeated problems are reported a few times, then only counted.
@@ -123,7 +108,7 @@ int RunSparse(const SparseArgs& args) {
         i, frame.timestamp, state, r.method.empty() ? "-" : r.method, r.inliers, r.num_features,
         r.keyframe ? 1 : 0, load_ms, depth_ms, r.extract_ms, r.track_ms, r.local_map_ms,
         r.keyframe_ms, r.mapping_ms, r.total_ms);
-    progress.Update(i + 1 - args.first);
+    progress.Update(i + 1 - args.sparse.first);
   }
   progress.Finish();
   slam.Finish();
@@ -155,8 +140,8 @@ int RunSparse(const SparseArgs& args) {
     for (const auto& l : loops) {
       f << fmt::format("{},{},{},{:.4f},{:.3f},{},{},{:.2f},{:.2f},{:.2f},{}\n", l.frame_index,
                        l.keyframe_id, l.matched_keyframe_id, l.correction_m, l.correction_deg,
-                       l.matched_frame_index, l.matches, l.detect_ms, l.correct_ms,
-                       l.global_ba_ms, l.global_ba_merged ? 1 : 0);
+                       l.matched_frame_index, l.matches, l.detect_ms, l.correct_ms, l.global_ba_ms,
+                       l.global_ba_merged ? 1 : 0);
       spdlog::info("loop: frame {} (keyframe {}) -> keyframe {} (frame {}): {:.3f} m, {:.2f} deg",
                    l.frame_index, l.keyframe_id, l.matched_keyframe_id, l.matched_frame_index,
                    l.correction_m, l.correction_deg);
@@ -167,8 +152,8 @@ int RunSparse(const SparseArgs& args) {
   nlohmann::json summary;
   summary["sequence"] = seq->Root().string();
   summary["format"] = seq->Format();
-  summary["frames"] = end - args.first;
-  summary["first_frame"] = args.first;
+  summary["frames"] = end - args.sparse.first;
+  summary["first_frame"] = args.sparse.first;
   summary["frames_with_pose"] = traj.size();
   summary["frames_unreadable"] = unreadable;
   summary["depth_source"] = depth_source->Name();
@@ -217,7 +202,7 @@ int RunSparse(const SparseArgs& args) {
       {"global_ba_merged", ls.global_ba_merged},
       {"global_ba_aborted", ls.global_ba_aborted},
       {"accepted", loop_list}};
-  const size_t processed = end - args.first - unreadable;
+  const size_t processed = end - args.sparse.first - unreadable;
   summary["tracking_fps"] = track_total_ms > 0 ? 1000.0 * processed / track_total_ms : 0.0;
   summary["wall_s"] = MsSince(t_start) / 1000.0;
 
@@ -239,7 +224,7 @@ int RunSparse(const SparseArgs& args) {
   spdlog::info(
       "sparse: {} frames, {} with a pose, {} keyframes, {} map "
       "points, {:.1f} frames/s",
-      end - args.first, traj.size(), slam.NumKeyFrames(), slam.NumMapPoints(),
+      end - args.sparse.first, traj.size(), slam.NumKeyFrames(), slam.NumMapPoints(),
       summary["tracking_fps"].get<double>());
   return 0;
 }
@@ -255,25 +240,7 @@ void AddSparseCommand(CLI::App& app) {
   sub->add_option("sequence", args->sequence, "Dataset folder (KITTI, TUM RGB-D, 7-Scenes, ...)")
       ->required();
   sub->add_option("--out", args->out, "Output folder")->required();
-  sub->add_option("--frames", args->frames, "Number of frames to process (0 = all)")
-      ->capture_default_str();
-  sub->add_option("--first", args->first, "First frame to process")->capture_default_str();
-  sub->add_option("--vocab", args->vocab,
-                  "Vocabulary file (hsdslam vocab train); default: train on "
-                  "the first frames");
-  sub->add_option("--vocab-frames", args->vocab_frames,
-                  "Frames used to train the vocabulary when --vocab is not given")
-      ->check(CLI::PositiveNumber)
-      ->capture_default_str();
-  sub->add_option("--features", args->features,
-                  "ORB features per frame (0: 1000, or 2000 for images wider "
-                  "than 1000 px)")
-      ->capture_default_str();
-  sub->add_option("--depth-weight", args->depth_weight,
-                  "Trust in depth relative to ORB-SLAM's virtual stereo (its residual's sigma "
-                  "shrinks by this factor; 0: 10 for --depth gt, else 1)")
-      ->check(CLI::NonNegativeNumber)
-      ->capture_default_str();
+  AddSparseCliOptions(*sub, args->sparse);
   sub->add_option("--depth-edge", args->depth_edge,
                   "Drop keypoint depth where inverse depth around it is not locally planar by "
                   "more than this fraction (silhouettes, holes; 0 keeps all)")

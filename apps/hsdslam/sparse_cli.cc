@@ -1,10 +1,13 @@
 #include "apps/hsdslam/sparse_cli.h"
 
+#include <fmt/format.h>
+
 #include <algorithm>
 #include <chrono>
-
-#include <fmt/format.h>
 #include <opencv2/core.hpp>
+#include <stdexcept>
+
+#include "io/error.h"
 
 namespace hsdslam::app {
 
@@ -14,6 +17,43 @@ namespace hsdslam::app {
 // and predicted depth 0.1 % of t_rel (docs/BENCHMARKS.md).
 double DefaultDepthWeight(const std::string& depth_source) {
   return depth_source == "gt" ? 10.0 : 1.0;
+}
+
+void AddSparseCliOptions(CLI::App& sub, SparseCliOptions& o) {
+  sub.add_option("--frames", o.frames, "Number of frames to process (0 = all)")
+      ->capture_default_str();
+  sub.add_option("--first", o.first, "First frame to process")->capture_default_str();
+  sub.add_option("--vocab", o.vocab,
+                 "Vocabulary file (hsdslam vocab train); default: train on the first frames");
+  sub.add_option("--vocab-frames", o.vocab_frames,
+                 "Frames used to train the vocabulary when --vocab is not given")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
+  sub.add_option("--features", o.features,
+                 "ORB features per frame (0: 1000, or 2000 for images wider than 1000 px)")
+      ->capture_default_str();
+  sub.add_option("--depth-weight", o.depth_weight,
+                 "Trust in depth relative to ORB-SLAM's virtual stereo (its residual's sigma "
+                 "shrinks by this factor; 0: 10 for --depth gt, else 1)")
+      ->check(CLI::NonNegativeNumber)
+      ->capture_default_str();
+}
+
+size_t CheckedEndFrame(const io::Sequence& seq, const SparseCliOptions& o) {
+  if (seq.NumFrames() == 0) throw io::IoError(seq.Root(), "the sequence has no frames");
+  if (o.first >= seq.NumFrames()) {
+    throw std::invalid_argument(
+        fmt::format("--first {} is past the last frame ({})", o.first, seq.NumFrames() - 1));
+  }
+  return o.frames == 0 ? seq.NumFrames() : std::min(seq.NumFrames(), o.first + o.frames);
+}
+
+void ApplySparseCliOptions(const SparseCliOptions& cli, const geometry::PinholeCamera& camera,
+                           const std::string& depth_source, sparse::SparseSlamOptions* options) {
+  options->orb.num_features =
+      cli.features > 0 ? cli.features : (camera.width() > 1000 ? 2000 : 1000);
+  options->depth_weight =
+      cli.depth_weight > 0 ? cli.depth_weight : DefaultDepthWeight(depth_source);
 }
 
 VocabularyChoice LoadOrTrainVocabulary(const std::string& file, const io::Sequence& seq,

@@ -1,6 +1,7 @@
 // Pieces shared by the commands that run the sparse tracker (`sparse`, `run`).
 #pragma once
 
+#include <CLI/CLI.hpp>
 #include <cstddef>
 #include <memory>
 #include <optional>
@@ -8,12 +9,35 @@
 #include <vector>
 
 #include "eval/trajectory_metrics.h"
+#include "geometry/pinhole_camera.h"
 #include "geometry/se3.h"
 #include "io/sequence.h"
 #include "sparse/orb_extractor.h"
+#include "sparse/sparse_slam.h"
 #include "sparse/vocabulary.h"
 
 namespace hsdslam::app {
+
+// The options of every command that runs the sparse tracker.
+struct SparseCliOptions {
+  size_t frames = 0;  // 0 = all
+  size_t first = 0;
+  std::string vocab;
+  size_t vocab_frames = 20;
+  int features = 0;           // 0: 1000 below 1000 px width, else 2000
+  double depth_weight = 0.0;  // 0: by depth source (DefaultDepthWeight)
+};
+
+void AddSparseCliOptions(CLI::App& sub, SparseCliOptions& options);
+
+// One past the last frame to process. Throws for a sequence without frames or --first past its
+// end.
+size_t CheckedEndFrame(const io::Sequence& seq, const SparseCliOptions& options);
+
+// Feature count and depth weight of the tracker, the options' 0s resolved for the camera and the
+// depth source.
+void ApplySparseCliOptions(const SparseCliOptions& cli, const geometry::PinholeCamera& camera,
+                           const std::string& depth_source, sparse::SparseSlamOptions* options);
 
 // Trust in depth for the sparse BA by depth source (SparseSlamOptions::depth_weight).
 double DefaultDepthWeight(const std::string& depth_source);
