@@ -1,5 +1,6 @@
 #include "sparse/local_mapping.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <set>
@@ -16,7 +17,15 @@ void LocalMappingOptions::Check() const {
   }
   if (fuse_neighbours < 1)
     throw std::invalid_argument("local mapping: fuse_neighbours must be >= 1");
-  if (ba_iterations < 1) throw std::invalid_argument("local mapping: ba_iterations must be >= 1");
+  ba.Check();
+  if (staged && synchronous) {
+    throw std::invalid_argument("local mapping: staged needs the mapping thread (not synchronous)");
+  }
+  if (staged && ba.max_time_s > 0) {
+    throw std::invalid_argument(
+        "local mapping: a BA time budget (ba.max_time_s) would make a staged (deterministic) run "
+        "depend on timing");
+  }
   if (!(redundancy_ratio > 0.0 && redundancy_ratio <= 1.0)) {
     throw std::invalid_argument("local mapping: redundancy_ratio must be in (0, 1]");
   }
@@ -66,7 +75,33 @@ void LocalMapping::InsertKeyFrame(const std::shared_ptr<KeyFrame>& kf) {
 void LocalMapping::WaitUntilIdle() {
   if (options_.synchronous) return;
   std::unique_lock<std::mutex> lock(queue_mutex_);
+  apply_allowed_ = true;
+  queue_cv_.notify_all();
   idle_cv_.wait(lock, [this] { return (queue_.empty() && !busy_) || stop_; });
+  apply_allowed_ = false;
+}
+
+void LocalMapping::WaitUntilMapUpdated() {
+  if (!options_.staged) {
+    WaitUntilIdle();
+    return;
+  }
+  std::unique_lock<std::mutex> lock(queue_mutex_);
+  idle_cv_.wait(lock, [this] { return (queue_.empty() && (map_updated_ || !busy_)) || stop_; });
+}
+
+void LocalMapping::MarkMapUpdated() {
+  {
+    std::lock_guard<std::mutex> lock(queue_mutex_);
+    map_updated_ = true;
+  }
+  idle_cv_.notify_all();
+}
+
+void LocalMapping::WaitForApply() {
+  if (!options_.staged) return;
+  std::unique_lock<std::mutex> lock(queue_mutex_);
+  queue_cv_.wait(lock, [this] { return apply_allowed_ || stop_; });
 }
 
 void LocalMapping::Shutdown() {
@@ -91,6 +126,7 @@ void LocalMapping::Run() {
       kf = queue_.front();
       queue_.pop_front();
       busy_ = true;
+      map_updated_ = false;
       accept_.store(false);
     }
     Process(kf);
@@ -104,27 +140,53 @@ void LocalMapping::Run() {
 }
 
 void LocalMapping::Process(const std::shared_ptr<KeyFrame>& kf) {
-  const auto t0 = std::chrono::steady_clock::now();
+  using Clock = std::chrono::steady_clock;
+  auto ms_since = [](Clock::time_point t) {
+    return std::chrono::duration<double, std::milli>(Clock::now() - t).count();
+  };
+  const auto t0 = Clock::now();
   accept_.store(false);
   ProcessNewKeyFrame(kf);
   MapPointCulling(kf);
   CreateNewMapPoints(kf);
   abort_ba_.store(false);
   if (!HasNewKeyFrames()) SearchInNeighbors(kf);
-  if (!HasNewKeyFrames()) {
-    bool run_ba = false;
-    {
-      std::lock_guard<std::mutex> lock(map_.mutex());
-      run_ba = options_.local_ba && map_.NumKeyFrames() > 2;
-    }
-    if (run_ba) {
-      const LocalBAStats ba = LocalBundleAdjustment(kf, map_, &abort_ba_, options_.ba_iterations);
-      std::lock_guard<std::mutex> lock(stats_mutex_);
-      stats_.local_ba_runs += ba.ran ? 1 : 0;
-      stats_.local_ba_aborted += ba.aborted ? 1 : 0;
-    }
-    if (options_.keyframe_culling) KeyFrameCulling(kf);
+  // Staged mode: the BA's copy is taken with the other edits, before the caller goes on.
+  const bool full = !HasNewKeyFrames();
+  std::unique_ptr<LocalBAJob> job;
+  LocalBAStats ba;
+  bool run_ba = false;
+  {
+    std::lock_guard<std::mutex> lock(map_.mutex());
+    run_ba = full && options_.local_ba && map_.NumKeyFrames() > 2;
   }
+  if (run_ba) job = LocalBAJob::Build(kf, map_, options_.ba, &ba);
+  const double edit_ms = ms_since(t0);
+  MarkMapUpdated();
+  const auto t_ba = Clock::now();
+  if (job) job->Solve(&abort_ba_);
+  const double ba_ms = ms_since(t_ba);
+  WaitForApply();
+  const auto t_apply = Clock::now();
+  if (job) ba = job->Apply(map_);
+  if (full && options_.keyframe_culling) KeyFrameCulling(kf);
+  HandOver(kf);
+  if (options_.synchronous) accept_.store(true);
+  std::lock_guard<std::mutex> lock(stats_mutex_);
+  stats_.local_ba_runs += ba.ran ? 1 : 0;
+  stats_.local_ba_aborted += ba.aborted ? 1 : 0;
+  stats_.max_ba_keyframes = std::max(stats_.max_ba_keyframes, ba.keyframes);
+  stats_.max_ba_fixed_keyframes = std::max(stats_.max_ba_fixed_keyframes, ba.fixed_keyframes);
+  stats_.max_ba_observations = std::max(stats_.max_ba_observations, ba.observations);
+  stats_.edit_ms += edit_ms;
+  stats_.ba_ms += ba_ms;
+  stats_.apply_ms += ms_since(t_apply);
+  ++stats_.keyframes_processed;
+  stats_.last_process_ms = ms_since(t0);
+}
+
+// The keyframe goes into the recognition database and on to the observer (the loop closer).
+void LocalMapping::HandOver(const std::shared_ptr<KeyFrame>& kf) {
   bool bad = false;
   {
     std::lock_guard<std::mutex> lock(map_.mutex());
@@ -137,12 +199,6 @@ void LocalMapping::Process(const std::shared_ptr<KeyFrame>& kf) {
     observer = observer_;
   }
   if (observer && !bad) observer(kf);
-  if (options_.synchronous) accept_.store(true);
-  const double ms =
-      std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-  std::lock_guard<std::mutex> lock(stats_mutex_);
-  ++stats_.keyframes_processed;
-  stats_.last_process_ms = ms;
 }
 
 void LocalMapping::ProcessNewKeyFrame(const std::shared_ptr<KeyFrame>& kf) {

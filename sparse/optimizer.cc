@@ -2,7 +2,9 @@
 
 #include <ceres/ceres.h>
 
+#include <algorithm>
 #include <cmath>
+#include <stdexcept>
 #include <unordered_map>
 
 #include "sparse/reprojection.h"
@@ -99,9 +101,16 @@ int OptimizePose(Frame& frame) {
   return static_cast<int>(edges.size()) - num_bad;
 }
 
-LocalBAStats LocalBundleAdjustment(const std::shared_ptr<KeyFrame>& kf, Map& map,
-                                   const std::atomic<bool>* abort, int iterations) {
-  LocalBAStats stats;
+void LocalBAOptions::Check() const {
+  if (iterations < 1) throw std::invalid_argument("local BA: iterations must be >= 1");
+  if (max_keyframes < 2) throw std::invalid_argument("local BA: max_keyframes must be >= 2");
+  if (max_fixed_keyframes < 1) {
+    throw std::invalid_argument("local BA: max_fixed_keyframes must be >= 1");
+  }
+  if (!(max_time_s >= 0)) throw std::invalid_argument("local BA: max_time_s must be >= 0");
+}
+
+struct LocalBAJob::Data {
   struct Obs {
     std::shared_ptr<KeyFrame> kf;
     std::shared_ptr<MapPoint> mp;
@@ -109,112 +118,176 @@ LocalBAStats LocalBundleAdjustment(const std::shared_ptr<KeyFrame>& kf, Map& map
     Measurement m;
     size_t pose_slot, point_slot;
   };
-  std::vector<std::shared_ptr<KeyFrame>> kfs;  // local first, then fixed
+  LocalBAOptions options;
+  std::shared_ptr<KeyFrame> kf;
+  std::vector<std::shared_ptr<KeyFrame>> kfs;  // window first, then fixed observers
   std::vector<std::shared_ptr<MapPoint>> points;
   std::vector<PoseParams> poses;
   std::vector<std::array<double, 3>> positions;
   std::vector<bool> fixed;
   std::vector<Obs> obs;
   Intrinsics K;
-  {
-    std::lock_guard<std::mutex> lock(map.mutex());
-    if (kf->bad()) return stats;
-    K = IntrinsicsOf(kf->calib());
-    std::unordered_map<uint64_t, size_t> kf_slot;
-    const auto first_id = map.InitialKeyFrameId();
-    int num_fixed = 0;
-    auto add_kf = [&](const std::shared_ptr<KeyFrame>& k, bool is_fixed) {
-      kf_slot[k->id()] = kfs.size();
-      kfs.push_back(k);
-      poses.push_back(ToParams(k->T_cam_world()));
-      const bool f = is_fixed || k->id() == first_id;
-      fixed.push_back(f);
-      num_fixed += f ? 1 : 0;
-    };
-    add_kf(kf, false);
-    for (const auto& n : kf->Covisibles()) add_kf(n, false);
-    stats.keyframes = static_cast<int>(kfs.size());
-    std::unordered_map<uint64_t, size_t> mp_slot;
-    for (size_t s = 0; s < static_cast<size_t>(stats.keyframes); ++s) {
-      for (const auto& mp : kfs[s]->map_points()) {
-        if (!mp || mp->bad() || mp_slot.count(mp->id()) != 0) continue;
-        mp_slot[mp->id()] = points.size();
-        points.push_back(mp);
-        const Eigen::Vector3d& p = mp->position();
-        positions.push_back({p.x(), p.y(), p.z()});
-      }
-    }
-    // Observers of local points outside the window constrain it without moving.
-    for (const auto& mp : points) {
-      for (const auto& [id, idx] : mp->observations()) {
-        if (kf_slot.count(id) != 0) continue;
-        if (auto other = map.GetKeyFrame(id)) add_kf(other, true);
-      }
-    }
-    stats.fixed_keyframes = num_fixed;
-    stats.points = static_cast<int>(points.size());
-    if (num_fixed == 0 || points.empty()) return stats;
-    for (size_t pi = 0; pi < points.size(); ++pi) {
-      for (const auto& [id, idx] : points[pi]->observations()) {
-        auto it = kf_slot.find(id);
-        if (it == kf_slot.end()) continue;
-        const auto& k = kfs[it->second];
-        obs.push_back({k, points[pi], idx, MeasurementOf(k->features(), idx), it->second, pi});
-      }
+  LocalBAStats stats;
+};
+
+namespace {
+
+// The fixed observers: keyframes outside the window that see its points, most observations first
+// (ties by id), at most `max` of them.
+std::vector<std::shared_ptr<KeyFrame>> FixedObservers(
+    const std::vector<std::shared_ptr<MapPoint>>& points,
+    const std::unordered_map<uint64_t, size_t>& in_window, const Map& map, int max, int* dropped) {
+  std::unordered_map<uint64_t, int> count;
+  for (const auto& mp : points) {
+    for (const auto& [id, idx] : mp->observations()) {
+      if (in_window.count(id) == 0) ++count[id];
     }
   }
-  stats.observations = static_cast<int>(obs.size());
+  std::vector<std::pair<int, uint64_t>> ranked;
+  for (const auto& [id, n] : count) ranked.emplace_back(-n, id);
+  std::sort(ranked.begin(), ranked.end());
+  std::vector<std::shared_ptr<KeyFrame>> out;
+  for (const auto& [neg, id] : ranked) {
+    if (static_cast<int>(out.size()) >= max) {
+      ++*dropped;
+      continue;
+    }
+    if (auto k = map.GetKeyFrame(id)) out.push_back(k);
+  }
+  return out;
+}
 
+}  // namespace
+
+LocalBAJob::LocalBAJob(std::unique_ptr<Data> data) : d_(std::move(data)) {}
+LocalBAJob::~LocalBAJob() = default;
+const std::shared_ptr<KeyFrame>& LocalBAJob::keyframe() const { return d_->kf; }
+
+std::unique_ptr<LocalBAJob> LocalBAJob::Build(const std::shared_ptr<KeyFrame>& kf, Map& map,
+                                              const LocalBAOptions& options, LocalBAStats* stats) {
+  options.Check();
+  auto d = std::make_unique<Data>();
+  d->options = options;
+  d->kf = kf;
+  std::lock_guard<std::mutex> lock(map.mutex());
+  if (kf->bad()) return nullptr;
+  d->K = IntrinsicsOf(kf->calib());
+  std::unordered_map<uint64_t, size_t> kf_slot;
+  const auto first_id = map.InitialKeyFrameId();
+  int num_fixed = 0;
+  auto add_kf = [&](const std::shared_ptr<KeyFrame>& k, bool is_fixed) {
+    kf_slot[k->id()] = d->kfs.size();
+    d->kfs.push_back(k);
+    d->poses.push_back(ToParams(k->T_cam_world()));
+    const bool f = is_fixed || k->id() == first_id;
+    d->fixed.push_back(f);
+    num_fixed += f ? 1 : 0;
+  };
+  add_kf(kf, false);
+  for (const auto& n : kf->BestCovisibles(static_cast<size_t>(options.max_keyframes - 1))) {
+    add_kf(n, false);
+  }
+  LocalBAStats& st = d->stats;
+  st.keyframes = static_cast<int>(d->kfs.size());
+  std::unordered_map<uint64_t, size_t> mp_slot;
+  for (size_t s = 0; s < static_cast<size_t>(st.keyframes); ++s) {
+    for (const auto& mp : d->kfs[s]->map_points()) {
+      if (!mp || mp->bad() || mp_slot.count(mp->id()) != 0) continue;
+      mp_slot[mp->id()] = d->points.size();
+      d->points.push_back(mp);
+      const Eigen::Vector3d& p = mp->position();
+      d->positions.push_back({p.x(), p.y(), p.z()});
+    }
+  }
+  // Observers of local points outside the window constrain it without moving.
+  for (const auto& k :
+       FixedObservers(d->points, kf_slot, map, options.max_fixed_keyframes, &st.fixed_dropped)) {
+    add_kf(k, true);
+  }
+  st.fixed_keyframes = num_fixed;
+  st.points = static_cast<int>(d->points.size());
+  if (stats) *stats = st;
+  if (num_fixed == 0 || d->points.empty()) return nullptr;
+  for (size_t pi = 0; pi < d->points.size(); ++pi) {
+    for (const auto& [id, idx] : d->points[pi]->observations()) {
+      auto it = kf_slot.find(id);
+      if (it == kf_slot.end()) continue;
+      const auto& k = d->kfs[it->second];
+      d->obs.push_back({k, d->points[pi], idx, MeasurementOf(k->features(), idx), it->second, pi});
+    }
+  }
+  st.observations = static_cast<int>(d->obs.size());
+  if (stats) *stats = st;
+  return std::unique_ptr<LocalBAJob>(new LocalBAJob(std::move(d)));
+}
+
+void LocalBAJob::Solve(const std::atomic<bool>* abort) {
+  Data& d = *d_;
   SE3LeftManifold manifold;
   ceres::HuberLoss huber_mono(std::sqrt(kChi2Mono));
   ceres::HuberLoss huber_stereo(std::sqrt(kChi2Stereo));
   std::vector<std::unique_ptr<ceres::CostFunction>> costs;
-  costs.reserve(obs.size());
+  costs.reserve(d.obs.size());
   ceres::Problem problem(CallerOwnedProblemOptions());
-  for (size_t s = 0; s < kfs.size(); ++s) {
-    problem.AddParameterBlock(poses[s].data(), 7, &manifold);
-    if (fixed[s]) problem.SetParameterBlockConstant(poses[s].data());
+  for (size_t s = 0; s < d.kfs.size(); ++s) {
+    problem.AddParameterBlock(d.poses[s].data(), 7, &manifold);
+    if (d.fixed[s]) problem.SetParameterBlockConstant(d.poses[s].data());
   }
-  for (const auto& o : obs) {
+  for (const auto& o : d.obs) {
     if (o.m.Stereo()) {
-      costs.push_back(std::make_unique<ReprojectionCost<3>>(o.m, K));
+      costs.push_back(std::make_unique<ReprojectionCost<3>>(o.m, d.K));
     } else {
-      costs.push_back(std::make_unique<ReprojectionCost<2>>(o.m, K));
+      costs.push_back(std::make_unique<ReprojectionCost<2>>(o.m, d.K));
     }
     problem.AddResidualBlock(costs.back().get(), o.m.Stereo() ? &huber_stereo : &huber_mono,
-                             poses[o.pose_slot].data(), positions[o.point_slot].data());
+                             d.poses[o.pose_slot].data(), d.positions[o.point_slot].data());
   }
-  ceres::Solver::Options options = BundleAdjustmentSolverOptions(iterations);
+  ceres::Solver::Options options = BundleAdjustmentSolverOptions(d.options.iterations);
+  if (d.options.max_time_s > 0) options.max_solver_time_in_seconds = d.options.max_time_s;
   AbortCallback callback(abort);
   options.callbacks.push_back(&callback);
   ceres::Solver::Summary summary;
   ceres::Solve(options, &problem, &summary);
-  stats.aborted = summary.termination_type == ceres::USER_FAILURE;
-  stats.ran = true;
+  d.stats.aborted = summary.termination_type == ceres::USER_FAILURE;
+  d.stats.iterations = static_cast<int>(summary.iterations.size());
+  d.stats.ran = true;
+}
 
+LocalBAStats LocalBAJob::Apply(Map& map) {
+  Data& d = *d_;
   std::lock_guard<std::mutex> lock(map.mutex());
-  for (const auto& o : obs) {
+  for (const auto& o : d.obs) {
     if (o.kf->bad() || o.mp->bad()) continue;
     const auto idx = o.mp->IndexIn(o.kf->id());
     if (!idx || *idx != o.idx) continue;
     bool in_front = false;
-    const Eigen::Vector3d p(positions[o.point_slot][0], positions[o.point_slot][1],
-                            positions[o.point_slot][2]);
-    const double chi2 = Chi2(FromParams(poses[o.pose_slot].data()), p, o.m, K, &in_front);
+    const Eigen::Vector3d p(d.positions[o.point_slot][0], d.positions[o.point_slot][1],
+                            d.positions[o.point_slot][2]);
+    const double chi2 = Chi2(FromParams(d.poses[o.pose_slot].data()), p, o.m, d.K, &in_front);
     if (!in_front || chi2 > (o.m.Stereo() ? kChi2Stereo : kChi2Mono)) {
       map.EraseObservation(o.mp, o.kf->id());
-      ++stats.outliers_erased;
+      ++d.stats.outliers_erased;
     }
   }
-  for (size_t s = 0; s < kfs.size(); ++s) {
-    if (!fixed[s] && !kfs[s]->bad()) kfs[s]->SetPose(FromParams(poses[s].data()));
+  for (size_t s = 0; s < d.kfs.size(); ++s) {
+    if (!d.fixed[s] && !d.kfs[s]->bad()) d.kfs[s]->SetPose(FromParams(d.poses[s].data()));
   }
-  for (size_t pi = 0; pi < points.size(); ++pi) {
-    if (points[pi]->bad()) continue;
-    points[pi]->set_position(Eigen::Vector3d(positions[pi][0], positions[pi][1], positions[pi][2]));
-    map.UpdateNormalAndDepth(*points[pi]);
+  for (size_t pi = 0; pi < d.points.size(); ++pi) {
+    if (d.points[pi]->bad()) continue;
+    const auto& x = d.positions[pi];
+    d.points[pi]->set_position(Eigen::Vector3d(x[0], x[1], x[2]));
+    map.UpdateNormalAndDepth(*d.points[pi]);
   }
-  return stats;
+  return d.stats;
+}
+
+LocalBAStats LocalBundleAdjustment(const std::shared_ptr<KeyFrame>& kf, Map& map,
+                                   const std::atomic<bool>* abort, const LocalBAOptions& options) {
+  LocalBAStats stats;
+  std::unique_ptr<LocalBAJob> job = LocalBAJob::Build(kf, map, options, &stats);
+  if (!job) return stats;
+  job->Solve(abort);
+  return job->Apply(map);
 }
 
 }  // namespace hsdslam::sparse

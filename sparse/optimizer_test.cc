@@ -205,7 +205,9 @@ TEST(LocalBundleAdjustment, RecoversPosesAndPointsFromNoisyObservations) {
     return e[e.size() / 2];
   };
   const double pose_before = pose_error(), point_before = point_error();
-  const LocalBAStats stats = LocalBundleAdjustment(kfs.back(), map, nullptr, 20);
+  LocalBAOptions options;
+  options.iterations = 20;
+  const LocalBAStats stats = LocalBundleAdjustment(kfs.back(), map, nullptr, options);
   EXPECT_TRUE(stats.ran);
   EXPECT_GE(stats.fixed_keyframes, 1);  // the map's first keyframe
   EXPECT_LT(pose_error(), 0.2 * pose_before);
@@ -247,6 +249,102 @@ TEST(LocalBundleAdjustment, AbortFlagStopsEarly) {
   EXPECT_TRUE(stats.ran);
   EXPECT_TRUE(stats.aborted);
   EXPECT_LT((kfs[2]->T_cam_world().Translation() - before.Translation()).norm(), 0.02);
+}
+
+// A camera turning in place: every keyframe sees every point, so ORB-SLAM's window (the keyframe
+// and all its covisibles) grows with the map. The bounded window must stay the same size, and so
+// must the solve (observations), however many keyframes the map holds.
+TEST(LocalBundleAdjustment, WindowStaysBoundedWhenEveryKeyFrameSeesEveryOther) {
+  const auto calib = testing::TestCalibration();
+  const auto scene = testing::RandomScene(400, 5);
+  LocalBAOptions bounded;  // defaults: 20 optimised, 20 fixed
+  LocalBAOptions unbounded;
+  unbounded.max_keyframes = unbounded.max_fixed_keyframes = 1000;
+  std::vector<double> bounded_obs, unbounded_obs;
+  for (int num_kfs : {10, 40, 80}) {
+    Map map;
+    std::map<int, std::shared_ptr<MapPoint>> points;
+    std::shared_ptr<KeyFrame> last;
+    for (int k = 0; k < num_kfs; ++k) {
+      const geometry::SE3 T(geometry::SO3::Exp(Eigen::Vector3d(0, 0.002 * k, 0.001 * k)),
+                            Eigen::Vector3d::Zero());
+      std::vector<int> point_of;
+      Frame frame(testing::ObserveScene(scene, T, calib, 0.5, true, 300 + k, &point_of), k, k);
+      frame.T_cam_world = T;
+      last = std::make_shared<KeyFrame>(map.NewKeyFrameId(), frame);
+      map.AddKeyFrame(last);
+      for (size_t i = 0; i < point_of.size(); ++i) {
+        auto& mp = points[point_of[i]];
+        if (!mp) {
+          mp = std::make_shared<MapPoint>(map.NewMapPointId(), scene.points[point_of[i]],
+                                          last->id());
+          map.AddMapPoint(mp);
+        }
+        map.AddObservation(mp, last, static_cast<int>(i));
+      }
+    }
+    for (const auto& kf : map.KeyFrames()) map.UpdateConnections(kf);
+    LocalBAStats b, u;
+    ASSERT_NE(LocalBAJob::Build(last, map, bounded, &b), nullptr);
+    ASSERT_NE(LocalBAJob::Build(last, map, unbounded, &u), nullptr);
+    EXPECT_LE(b.keyframes, bounded.max_keyframes);
+    EXPECT_LE(b.fixed_keyframes, bounded.max_fixed_keyframes);
+    EXPECT_EQ(u.keyframes, num_kfs);  // ORB-SLAM's window: all of them
+    EXPECT_LE(b.observations, b.points * (bounded.max_keyframes + bounded.max_fixed_keyframes));
+    bounded_obs.push_back(b.observations);
+    unbounded_obs.push_back(u.observations);
+    if (num_kfs > 40) {
+      EXPECT_GT(b.fixed_dropped, 0);
+    }
+  }
+  // From 40 keyframes on the bound holds the problem size; unbounded it doubles with the map.
+  EXPECT_LT(bounded_obs[2], 1.05 * bounded_obs[1]);
+  EXPECT_GT(unbounded_obs[2], 1.8 * unbounded_obs[1]);
+}
+
+// Build / Solve / Apply in separate steps (the staged mode's order) give the same map as the
+// one-call local BA.
+TEST(LocalBundleAdjustment, StagedStepsMatchTheOneCallSolve) {
+  const auto calib = testing::TestCalibration();
+  const auto scene = testing::RandomScene(300, 11);
+  auto make = [&](Map& map) {
+    std::map<int, std::shared_ptr<MapPoint>> points;
+    std::shared_ptr<KeyFrame> last;
+    for (int k = 0; k < 4; ++k) {
+      const geometry::SE3 T(geometry::SO3(), Eigen::Vector3d(-0.3 * k, 0, 0));
+      std::vector<int> point_of;
+      Frame frame(testing::ObserveScene(scene, T, calib, 0.5, true, 40 + k, &point_of), k, k);
+      frame.T_cam_world =
+          k == 0 ? T : geometry::SE3(geometry::SO3(), Eigen::Vector3d(0.02, -0.01, 0)) * T;
+      last = std::make_shared<KeyFrame>(map.NewKeyFrameId(), frame);
+      map.AddKeyFrame(last);
+      for (size_t i = 0; i < point_of.size(); ++i) {
+        auto& mp = points[point_of[i]];
+        if (!mp) {
+          mp = std::make_shared<MapPoint>(map.NewMapPointId(), scene.points[point_of[i]],
+                                          last->id());
+          map.AddMapPoint(mp);
+        }
+        map.AddObservation(mp, last, static_cast<int>(i));
+      }
+    }
+    for (const auto& kf : map.KeyFrames()) map.UpdateConnections(kf);
+    return last;
+  };
+  Map a, b;
+  const auto kf_a = make(a), kf_b = make(b);
+  const LocalBAStats sa = LocalBundleAdjustment(kf_a, a, nullptr);
+  auto job = LocalBAJob::Build(kf_b, b, LocalBAOptions{}, nullptr);
+  ASSERT_NE(job, nullptr);
+  const geometry::SE3 before = kf_b->T_cam_world();
+  job->Solve(nullptr);
+  EXPECT_EQ(kf_b->T_cam_world().Matrix(), before.Matrix());  // nothing written before Apply
+  const LocalBAStats sb = job->Apply(b);
+  EXPECT_TRUE(sb.ran);
+  EXPECT_EQ(sa.observations, sb.observations);
+  EXPECT_EQ(sa.outliers_erased, sb.outliers_erased);
+  EXPECT_EQ(kf_a->T_cam_world().Matrix(), kf_b->T_cam_world().Matrix());
+  EXPECT_GT((kf_b->T_cam_world().Translation() - before.Translation()).norm(), 0.005);
 }
 
 }  // namespace

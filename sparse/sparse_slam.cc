@@ -14,6 +14,10 @@ void SparseSlamOptions::Check() const {
   if (!(th_depth > 0)) throw std::invalid_argument("sparse: th_depth must be > 0");
   if (!(virtual_bf > 0)) throw std::invalid_argument("sparse: virtual_bf must be > 0");
   if (!(depth_weight > 0)) throw std::invalid_argument("sparse: depth_weight must be > 0");
+  if (ba_lag_frames < 1) throw std::invalid_argument("sparse: ba_lag_frames must be >= 1");
+  if (mapping.staged) {
+    throw std::invalid_argument("sparse: mapping.staged follows ba_lag_frames; do not set it");
+  }
   if (!(depth_edge_threshold >= 0)) {
     throw std::invalid_argument("sparse: depth_edge_threshold must be >= 0");
   }
@@ -33,6 +37,8 @@ SparseSlam::SparseSlam(const geometry::PinholeCamera& camera, double baseline,
                                options_.depth_weight);
   map_ = std::make_unique<Map>();
   database_ = std::make_unique<KeyFrameDatabase>();
+  options_.mapping.staged =
+      options_.deterministic && !options_.mapping.synchronous && options_.ba_lag_frames > 1;
   local_mapping_ = std::make_unique<LocalMapping>(options_.mapping, *map_, *database_);
   options_.loops.deterministic = options_.deterministic;
   loop_closing_ = std::make_unique<LoopClosing>(options_.loops, *map_, *database_);
@@ -109,7 +115,12 @@ FrameResult SparseSlam::ProcessFrame(const cv::Mat& gray, const cv::Mat& depth, 
   if (t.new_keyframe) {
     r.keyframe = true;
     const auto t1 = std::chrono::steady_clock::now();
+    if (pending_ba_frame_) {  // one keyframe in the back end at a time keeps the order fixed
+      CompleteBackEnd();
+      r.mapping_ms += ms_since(t1);
+    }
     local_mapping_->InsertKeyFrame(t.new_keyframe);
+    if (options_.mapping.staged) pending_ba_frame_ = index;
     if (options_.mapping.synchronous) r.mapping_ms += ms_since(t1);
   }
   r.total_ms = ms_since(t0);
@@ -117,17 +128,27 @@ FrameResult SparseSlam::ProcessFrame(const cv::Mat& gray, const cv::Mat& depth, 
 }
 
 void SparseSlam::WaitForBackEnd(size_t index) {
-  local_mapping_->WaitUntilIdle();
-  loop_closing_->WaitUntilIdle();
+  if (pending_ba_frame_ && index < *pending_ba_frame_ + options_.ba_lag_frames) {
+    local_mapping_->WaitUntilMapUpdated();
+    loop_closing_->WaitUntilIdle();
+  } else {
+    CompleteBackEnd();
+  }
   const std::optional<size_t> loop_frame = loop_closing_->PendingGlobalBAFrame();
   if (loop_frame && index >= *loop_frame + options_.global_ba_merge_frames) {
+    CompleteBackEnd();  // a pending local BA would overwrite the merged poses
     loop_closing_->MergeGlobalBA();
   }
 }
 
-void SparseSlam::Finish() {
+void SparseSlam::CompleteBackEnd() {
   local_mapping_->WaitUntilIdle();
   loop_closing_->WaitUntilIdle();
+  pending_ba_frame_.reset();
+}
+
+void SparseSlam::Finish() {
+  CompleteBackEnd();
   loop_closing_->MergeGlobalBA();
 }
 

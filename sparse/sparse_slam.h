@@ -29,6 +29,16 @@ struct SparseSlamOptions {
   // Deterministic mode: a loop's global BA is merged at the first frame this many frames after the
   // loop keyframe's (waiting for it there if needed), so the result does not depend on timing.
   size_t global_ba_merge_frames = 20;
+  // Deterministic mode: a keyframe's local BA is written back (with keyframe culling and the
+  // hand-over to the loop closer) before the frame this many frames after the keyframe's is
+  // tracked; the frames between are tracked against the map as local mapping edited it, while the
+  // BA solves on a copy in the mapping thread. 1 waits for the whole of local mapping at the next
+  // frame. A keyframe wanted while a BA is pending waits for it. Used only when local mapping has
+  // its thread in deterministic mode (it then sets mapping.staged). 1 by default: tracking frames
+  // against the map before its BA costs accuracy where keyframes come often (7-Scenes 0-599: ATE
+  // 0.0347 m at 1, 0.036-0.039 m at 2-10), while a lag of 10 hides a BA behind the frames that
+  // follow (rendered pan: slowest frame 4x the median instead of 20x); docs/BENCHMARKS.md.
+  size_t ba_lag_frames = 1;
   double th_depth = 40.0;  // ORB-SLAM ThDepth: close points have depth < ThDepth * b
   // For cameras without a baseline (RGB-D): the virtual bf = b * fx in pixel-metres, 40 as in
   // ORB-SLAM's TUM configs (b = 0.0773 m at TUM's fx).
@@ -125,6 +135,8 @@ class SparseSlam {
   // Also waits for the loop closer, and merges a pending global BA once `index` is far enough
   // past its loop.
   void WaitForBackEnd(size_t index);
+  // Waits until local mapping (BA written back) and the loop closer are idle.
+  void CompleteBackEnd();
 
   SparseSlamOptions options_;
   std::unique_ptr<OrbExtractor> extractor_;
@@ -138,6 +150,7 @@ class SparseSlam {
   LocalMapping::KeyFrameObserver keyframe_observer_;
   std::unique_ptr<Tracking> tracking_;
   std::optional<double> last_timestamp_;
+  std::optional<size_t> pending_ba_frame_;  // frame of the keyframe whose BA is not written back
 };
 
 }  // namespace hsdslam::sparse

@@ -64,6 +64,19 @@ TEST(SparseSlam, OptionsAreChecked) {
   o = SparseSlamOptions{};
   o.mapping.redundancy_ratio = 2;
   EXPECT_THROW(o.Check(), std::invalid_argument);
+  o = SparseSlamOptions{};
+  o.ba_lag_frames = 0;
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+  o = SparseSlamOptions{};
+  o.mapping.staged = true;  // follows ba_lag_frames
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+  o = SparseSlamOptions{};
+  o.mapping.ba.max_keyframes = 1;
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+  LocalMappingOptions lm;
+  lm.staged = true;
+  lm.ba.max_time_s = 0.05;  // a wall-clock budget cannot be reproducible
+  EXPECT_THROW(lm.Check(), std::invalid_argument);
   EXPECT_THROW(SparseSlam(geometry::PinholeCamera(640, 480, 500, 500, 320, 240), 0.08,
                           std::make_shared<Vocabulary>(), SparseSlamOptions{}),
                std::invalid_argument);
@@ -166,6 +179,7 @@ TEST(SparseSlam, DeterministicModeMatchesSynchronousMapping) {
   HSDSLAM_REQUIRE_DATA(path);
   const auto seq = io::OpenSequence(path);
   SparseSlamOptions threaded;
+  threaded.ba_lag_frames = 1;  // the whole of local mapping before the next frame
   SparseSlamOptions synchronous;
   synchronous.mapping.synchronous = true;
   const auto vocab = TrainVocabulary(*seq, 10, threaded);
@@ -176,6 +190,34 @@ TEST(SparseSlam, DeterministicModeMatchesSynchronousMapping) {
     EXPECT_EQ(a.trajectory[i].T_world_cam.Matrix(), b.trajectory[i].T_world_cam.Matrix()) << i;
   }
   ASSERT_EQ(a.keyframes.size(), b.keyframes.size());
+}
+
+// Staged mode (ba_lag_frames > 1): tracking overlaps the local BA's solve, and the BA is written
+// back at a fixed frame, so two runs agree bit for bit whatever the timing; and the result differs
+// from the lag-1 schedule (the overlap is real: the next frame is tracked before the write-back).
+TEST(SparseSlam, StagedLocalBAIsReproducible) {
+  const auto path = testing::SharedData(kTum);
+  HSDSLAM_REQUIRE_DATA(path);
+  const auto seq = io::OpenSequence(path);
+  SparseSlamOptions staged;
+  staged.ba_lag_frames = 3;
+  const auto vocab = TrainVocabulary(*seq, 10, staged);
+  const RunResult a = RunSlam(*seq, 37, staged, vocab);
+  const RunResult b = RunSlam(*seq, 37, staged, vocab);
+  ASSERT_EQ(a.trajectory.size(), b.trajectory.size());
+  for (size_t i = 0; i < a.trajectory.size(); ++i) {
+    EXPECT_EQ(a.trajectory[i].T_world_cam.Matrix(), b.trajectory[i].T_world_cam.Matrix()) << i;
+  }
+  for (const auto& f : a.frames) EXPECT_EQ(f.state, TrackingState::kOk) << "frame " << f.index;
+  EXPECT_LT(a.ate, 0.02);
+  SparseSlamOptions lag1;
+  lag1.ba_lag_frames = 1;
+  const RunResult c = RunSlam(*seq, 37, lag1, vocab);
+  bool differs = c.trajectory.size() != a.trajectory.size();
+  for (size_t i = 0; !differs && i < a.trajectory.size(); ++i) {
+    differs = a.trajectory[i].T_world_cam.Matrix() != c.trajectory[i].T_world_cam.Matrix();
+  }
+  EXPECT_TRUE(differs);
 }
 
 TEST(SparseSlam, FreeRunningModeTracks) {

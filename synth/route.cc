@@ -32,6 +32,7 @@ std::vector<Eigen::Vector2i> Pattern(Preset p) {
       return {{0, 0}, {2, 0}, {2, 1}, {1, 1}, {1, -1}, {0, -1}};
     case Preset::kStreet:
     case Preset::kShort:  // a staircase: never revisits a street
+    case Preset::kPan:    // only its first street is used, standing still
       return {{0, 0}, {4, 0}, {4, 1}};
   }
   return {};
@@ -46,7 +47,9 @@ Preset ParsePreset(const std::string& name) {
   if (name == "figure8") return Preset::kFigure8;
   if (name == "street") return Preset::kStreet;
   if (name == "short") return Preset::kShort;
-  throw std::invalid_argument("unknown preset '" + name + "' (expected loop, figure8, street, short)");
+  if (name == "pan") return Preset::kPan;
+  throw std::invalid_argument("unknown preset '" + name +
+                              "' (expected loop, figure8, street, short, pan)");
 }
 
 std::string PresetName(Preset p) {
@@ -55,6 +58,7 @@ std::string PresetName(Preset p) {
     case Preset::kFigure8: return "figure8";
     case Preset::kStreet: return "street";
     case Preset::kShort: return "short";
+    case Preset::kPan: return "pan";
   }
   return "?";
 }
@@ -86,9 +90,17 @@ Route::Route(const RouteOptions& options) : options_(options) {
   const bool closed = IsClosed(options_.preset);
   const size_t default_frames = options_.preset == Preset::kStreet  ? 600
                                 : options_.preset == Preset::kShort ? 100
+                                : options_.preset == Preset::kPan   ? 2000
                                                                     : 0;
+  if (options_.preset == Preset::kPan) {  // no driving: the length is the frame count
+    Build(pattern, false);
+    piece_vmax_.assign(pieces_.size(), options_.min_speed_mps);
+    BuildSpeedProfile();
+    s_of_t_.assign(1, s_start_);
+    num_frames_ = options_.frames > 0 ? options_.frames : default_frames;
+  }
   const int default_laps = options_.preset == Preset::kLoop ? 2 : 1;
-  for (int reps = closed ? default_laps : 2;; ++reps) {
+  for (int reps = closed ? default_laps : 2; options_.preset != Preset::kPan; ++reps) {
     std::vector<Eigen::Vector2i> nodes;
     if (closed) {
       for (int r = 0; r < reps; ++r) nodes.insert(nodes.end(), pattern.begin(), pattern.end());
@@ -293,7 +305,26 @@ Eigen::Vector2i Route::MaxNode() const {
   return m;
 }
 
+// Standing at the start, facing along the street: yaw sweeps of +-70 deg every 24 s, with slower
+// pitch (+-6 deg) and roll (+-4 deg) waves, so the views keep overlapping in changing ways.
+geometry::SE3 Route::PanPose(double t) const {
+  Eigen::Vector2d p;
+  double heading = 0, curvature = 0;
+  PointAt(s_start_, &p, &heading, &curvature);
+  const double w = 2 * std::numbers::pi;
+  const double yaw = heading + Deg(70) * std::sin(w * t / 24.0 + sway_phase_[4]);
+  const double pitch = Deg(6) * std::sin(w * t / 17.0 + sway_phase_[0]);
+  const double roll = Deg(4) * std::sin(w * t / 29.0 + sway_phase_[2]);
+  Eigen::Matrix3d R;
+  R.col(0) = Eigen::Vector3d(std::sin(yaw), -std::cos(yaw), 0.0);
+  R.col(1) = Eigen::Vector3d(0, 0, -1);
+  R.col(2) = Eigen::Vector3d(std::cos(yaw), std::sin(yaw), 0.0);
+  const geometry::SO3 body = geometry::SO3::Exp(Eigen::Vector3d(pitch, 0.0, roll));
+  return geometry::SE3(geometry::SO3(R) * body, Eigen::Vector3d(p.x(), p.y(), options_.camera_height_m));
+}
+
 geometry::SE3 Route::T_map_cam(double t) const {
+  if (options_.preset == Preset::kPan) return PanPose(t);
   const double s = ArcLengthAt(t);
   Eigen::Vector2d p;
   double heading = 0, curvature = 0;

@@ -14,7 +14,10 @@
 
 namespace hsdslam::synth {
 
-enum class Preset { kLoop, kFigure8, kStreet, kShort };
+// kPan: the car stands still mid-block while the camera turns (yaw sweeps of +-70 deg with
+// some pitch and roll), so every view overlaps every other: the shape that makes a sparse map's
+// covisibility graph dense (a car waiting at a junction, a handheld camera panning).
+enum class Preset { kLoop, kFigure8, kStreet, kShort, kPan };
 Preset ParsePreset(const std::string& name);  // throws std::invalid_argument
 std::string PresetName(Preset p);
 
@@ -31,7 +34,8 @@ struct RouteOptions {
   double right_turn_radius_m = 8.0;
   double left_turn_radius_m = 11.0;
   bool sway = true;  // small smooth pitch/roll/heave of the car body
-  // 0: the preset's default length (loop: two laps, figure8: one lap, street: 600, short: 100).
+  // 0: the preset's default length (loop: two laps, figure8: one lap, street: 600, short: 100,
+  // pan: 2000).
   size_t frames = 0;
   uint64_t seed = 1;
   void Check() const;
@@ -65,6 +69,7 @@ class Route {
   void Build(const std::vector<Eigen::Vector2i>& nodes, bool closed);
   void BuildSpeedProfile();
   void Integrate(double duration);
+  geometry::SE3 PanPose(double t) const;
   void PointAt(double s, Eigen::Vector2d* p, double* heading, double* curvature) const;
 
   RouteOptions options_;

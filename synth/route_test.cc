@@ -113,5 +113,27 @@ TEST(RouteTest, DeterministicFromTheSeedAndOptionsAreChecked) {
   EXPECT_EQ(ParsePreset("figure8"), Preset::kFigure8);
 }
 
+TEST(RouteTest, PanStandsStillWhileTheCameraTurns) {
+  RouteOptions o;
+  o.preset = Preset::kPan;
+  const Route route(o);
+  ASSERT_EQ(route.NumFrames(), 2000u);
+  EXPECT_EQ(PresetName(ParsePreset("pan")), "pan");
+  const geometry::SE3 T0 = route.T_map_cam(0.0);
+  double max_move = 0, min_cos = 1, max_step_deg = 0;
+  for (size_t i = 1; i < route.NumFrames(); ++i) {
+    const geometry::SE3 T = route.T_map_cam(route.FrameTime(i));
+    const geometry::SE3 prev = route.T_map_cam(route.FrameTime(i - 1));
+    max_move = std::max(max_move, (T.Translation() - T0.Translation()).norm());
+    min_cos = std::min(min_cos, T.RotationMatrix().col(2).dot(T0.RotationMatrix().col(2)));
+    const double step = (prev.Inverse() * T).Rotation().Log().norm() * 180.0 / M_PI;
+    max_step_deg = std::max(max_step_deg, step);
+  }
+  EXPECT_LT(max_move, 1e-9);              // rotation in place
+  EXPECT_LT(min_cos, std::cos(1.1));      // the view swings by more than 60 deg
+  EXPECT_LT(max_step_deg, 2.5);           // but smoothly: at most ~2 deg per frame at 10 Hz
+  EXPECT_NEAR(T0.Translation().z(), o.camera_height_m, 1e-12);
+}
+
 }  // namespace
 }  // namespace hsdslam::synth

@@ -173,7 +173,14 @@ int RunSparse(const SparseArgs& args) {
                               {"points_fused", ms.points_fused},
                               {"keyframes_culled", ms.keyframes_culled},
                               {"local_ba_runs", ms.local_ba_runs},
-                              {"local_ba_aborted", ms.local_ba_aborted}};
+                              {"local_ba_aborted", ms.local_ba_aborted},
+                              {"max_ba_keyframes", ms.max_ba_keyframes},
+                              {"max_ba_fixed_keyframes", ms.max_ba_fixed_keyframes},
+                              {"max_ba_observations", ms.max_ba_observations},
+                              {"edit_ms", ms.edit_ms},
+                              {"ba_ms", ms.ba_ms},
+                              {"apply_ms", ms.apply_ms}};
+  summary["ba_lag_frames"] = options.ba_lag_frames;
   const sparse::LoopClosingStats ls = slam.LoopStats();
   nlohmann::json loop_list = nlohmann::json::array();
   for (const auto& l : loops) {

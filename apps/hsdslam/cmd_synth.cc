@@ -79,8 +79,9 @@ void AddSynthCommand(CLI::App& app) {
   sub->add_option("--out", args->out, "Output folder (new, empty, or a previous synth output)")->required();
   sub->add_option("--preset", args->preset,
                   "loop: a block circuit driven twice (loop closure); figure8: crosses itself; "
-                  "street: long drive, no revisit; short: 100-frame smoke test")
-      ->check(CLI::IsMember({"loop", "figure8", "street", "short"}))
+                  "street: long drive, no revisit; short: 100-frame smoke test; pan: standing "
+                  "still, the camera turning (2000 frames)")
+      ->check(CLI::IsMember({"loop", "figure8", "street", "short", "pan"}))
       ->capture_default_str();
   sub->add_option("--frames", args->frames, "Number of frames (0: the preset's default)")->capture_default_str();
   sub->add_option("--seed", args->seed, "Seed of the town, the drive and all noise")->capture_default_str();

@@ -37,6 +37,19 @@ void AddSparseCliOptions(CLI::App& sub, SparseCliOptions& o) {
                  "shrinks by this factor; 0: 10 for --depth gt, else 1)")
       ->check(CLI::NonNegativeNumber)
       ->capture_default_str();
+  sub.add_option("--ba-lag", o.ba_lag,
+                 "Deterministic mode: frames tracked while a keyframe's local BA solves before it "
+                 "is written back (1: wait for local mapping at the next frame)")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
+  sub.add_option("--ba-window", o.ba_window,
+                 "Keyframes optimised by one local BA (the new one and its best covisibles)")
+      ->check(CLI::Range(2, 1000))
+      ->capture_default_str();
+  sub.add_option("--ba-fixed", o.ba_fixed,
+                 "Fixed keyframes of one local BA (observers of its points outside the window)")
+      ->check(CLI::Range(1, 1000))
+      ->capture_default_str();
 }
 
 size_t CheckedEndFrame(const io::Sequence& seq, const SparseCliOptions& o) {
@@ -54,6 +67,9 @@ void ApplySparseCliOptions(const SparseCliOptions& cli, const geometry::PinholeC
       cli.features > 0 ? cli.features : (camera.width() > 1000 ? 2000 : 1000);
   options->depth_weight =
       cli.depth_weight > 0 ? cli.depth_weight : DefaultDepthWeight(depth_source);
+  options->ba_lag_frames = cli.ba_lag;
+  options->mapping.ba.max_keyframes = cli.ba_window;
+  options->mapping.ba.max_fixed_keyframes = cli.ba_fixed;
 }
 
 VocabularyChoice LoadOrTrainVocabulary(const std::string& file, const io::Sequence& seq,

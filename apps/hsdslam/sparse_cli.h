@@ -26,6 +26,9 @@ struct SparseCliOptions {
   size_t vocab_frames = 20;
   int features = 0;           // 0: 1000 below 1000 px width, else 2000
   double depth_weight = 0.0;  // 0: by depth source (DefaultDepthWeight)
+  size_t ba_lag = sparse::SparseSlamOptions{}.ba_lag_frames;
+  int ba_window = sparse::LocalBAOptions{}.max_keyframes;
+  int ba_fixed = sparse::LocalBAOptions{}.max_fixed_keyframes;
 };
 
 void AddSparseCliOptions(CLI::App& sub, SparseCliOptions& options);
