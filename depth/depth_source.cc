@@ -1,12 +1,12 @@
 #include "depth/depth_source.h"
 
-#include <cmath>
-#include <stdexcept>
-#include <utility>
+#include <spdlog/spdlog.h>
 
+#include <cmath>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
-#include <spdlog/spdlog.h>
+#include <stdexcept>
+#include <utility>
 
 #include "depth/npy.h"
 #include "io/depth_image.h"
@@ -57,6 +57,7 @@ class StereoSource : public DepthSource {
  public:
   explicit StereoSource(StereoOptions o) : options_(std::move(o)) { options_.Check(); }
   std::string Name() const override { return "stereo"; }
+  io::FrameRequest Needs() const override { return {true, false}; }
   void CheckSequence(const io::Sequence& seq) const override {
     if (!seq.Has(io::Channel::kRight) || !(seq.Baseline() > 0)) {
       throw std::invalid_argument("stereo depth needs a right camera, but " + seq.Root().string() +
@@ -66,8 +67,8 @@ class StereoSource : public DepthSource {
   DepthMap ComputeFrame(const io::Sequence& seq, const io::Frame& frame) override {
     if (frame.right.empty()) return Invalid(seq.Camera());
     const cv::Mat& left = frame.color.empty() ? frame.gray : frame.color;
-    StereoResult r = ComputeStereoDepth(left, frame.right, seq.Camera().fx(), seq.Baseline(),
-                                        options_);
+    StereoResult r =
+        ComputeStereoDepth(left, frame.right, seq.Camera().fx(), seq.Baseline(), options_);
     DepthMap m;
     m.depth = r.depth;
     m.confidence = r.confidence;
@@ -81,6 +82,7 @@ class StereoSource : public DepthSource {
 class SensorSource : public DepthSource {
  public:
   std::string Name() const override { return "sensor"; }
+  io::FrameRequest Needs() const override { return {false, true}; }
   void CheckSequence(const io::Sequence& seq) const override {
     if (!seq.Has(io::Channel::kDepth)) {
       throw std::invalid_argument("sensor depth: " + seq.Root().string() + " (" + seq.Format() +
@@ -181,6 +183,9 @@ class ScaledSource : public DepthSource {
     if (reference_) name.append("(").append(reference_->Name()).append(")");
     return name;
   }
+  io::FrameRequest Needs() const override {
+    return reference_ ? inner_->Needs() | reference_->Needs() : inner_->Needs();
+  }
   void CheckSequence(const io::Sequence& seq) const override {
     inner_->CheckSequence(seq);
     if (reference_) reference_->CheckSequence(seq);
@@ -238,7 +243,7 @@ std::unique_ptr<DepthSource> MakeBase(const DepthSourceOptions& o) {
 }  // namespace
 
 const std::vector<std::string>& DepthSourceNames() {
-  static const std::vector<std::string> kNames = {"network", "stereo", "sensor",   "lidar",
+  static const std::vector<std::string> kNames = {"network", "stereo",    "sensor", "lidar",
                                                   "gt",      "predicted", "file"};
   return kNames;
 }
@@ -258,8 +263,8 @@ void DepthSourceOptions::Check() const {
   }
   if (!(png_scale > 0)) throw std::invalid_argument("png scale must be > 0");
   if (!scale_reference.empty() && scale_reference != "lidar" && scale_reference != "stereo") {
-    throw std::invalid_argument("scale reference must be lidar or stereo, got '" +
-                                scale_reference + "'");
+    throw std::invalid_argument("scale reference must be lidar or stereo, got '" + scale_reference +
+                                "'");
   }
   if (scale.window < 1) throw std::invalid_argument("scale: window must be >= 1");
   scale.ground.Check();
@@ -294,8 +299,9 @@ cv::Mat ReadDepthFile(const std::filesystem::path& file, double png_scale) {
   } else {
     const cv::Mat raw = cv::imread(file.string(), cv::IMREAD_UNCHANGED);
     if (raw.empty()) {
-      throw io::IoError(file, "depth map does not decode (for EXR, OpenCV needs "
-                              "OPENCV_IO_ENABLE_OPENEXR=1)");
+      throw io::IoError(file,
+                        "depth map does not decode (for EXR, OpenCV needs "
+                        "OPENCV_IO_ENABLE_OPENEXR=1)");
     }
     if (raw.channels() != 1 || (raw.depth() != CV_32F && raw.depth() != CV_64F)) {
       throw io::IoError(file, "depth map must be single-channel float (metres)");

@@ -5,11 +5,10 @@
 
 #include <filesystem>
 #include <memory>
+#include <opencv2/core.hpp>
 #include <optional>
 #include <string>
 #include <vector>
-
-#include <opencv2/core.hpp>
 
 #include "depth/onnx_depth_network.h"
 #include "depth/scale_recovery.h"
@@ -34,17 +33,22 @@ class DepthSource {
   virtual void CheckSequence(const io::Sequence& seq) const = 0;
   // Depth for an already loaded frame of `seq`.
   virtual DepthMap ComputeFrame(const io::Sequence& seq, const io::Frame& frame) = 0;
+  // What ComputeFrame reads of the frame besides its images: load frames with it, so that
+  // nothing else is decoded.
+  virtual io::FrameRequest Needs() const { return {false, false}; }
 
-  DepthMap Compute(const io::Sequence& seq, size_t i) { return ComputeFrame(seq, seq.LoadFrame(i)); }
+  DepthMap Compute(const io::Sequence& seq, size_t i) {
+    return ComputeFrame(seq, seq.LoadFrame(i));
+  }
 };
 
 // The source names the factory knows.
 const std::vector<std::string>& DepthSourceNames();
 
 struct DepthSourceOptions {
-  std::string source = "network";  // network|stereo|sensor|lidar|gt|predicted|file
-  OnnxDepthOptions network;        // source "network"
-  StereoOptions stereo;            // source "stereo" (and as a scale reference)
+  std::string source = "network";   // network|stereo|sensor|lidar|gt|predicted|file
+  OnnxDepthOptions network;         // source "network"
+  StereoOptions stereo;             // source "stereo" (and as a scale reference)
   std::filesystem::path depth_dir;  // source "file"; "predicted": overrides the folder
   double png_scale = 256.0;         // 16-bit PNG value per metre for "file"/"predicted"
   // Scale recovery applied on top of the source (meant for "network").

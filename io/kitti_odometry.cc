@@ -1,15 +1,14 @@
 #include "io/kitti_odometry.h"
 
+#include <Eigen/LU>
 #include <algorithm>
 #include <array>
 #include <cmath>
 #include <fstream>
+#include <opencv2/imgproc.hpp>
 #include <optional>
 #include <sstream>
 #include <stdexcept>
-
-#include <Eigen/LU>
-#include <opencv2/imgproc.hpp>
 
 #include "io/depth_image.h"
 #include "io/error.h"
@@ -162,7 +161,8 @@ class KittiOdometrySequence final : public Sequence {
   std::string Format() const override { return "kitti-odometry"; }
   fs::path Root() const override { return dir_; }
   size_t NumFrames() const override { return names_.size(); }
-  Frame LoadFrame(size_t i) const override;
+  Frame LoadFrame(size_t i) const override { return LoadFrame(i, FrameRequest{}); }
+  Frame LoadFrame(size_t i, const FrameRequest& request) const override;
   double Timestamp(size_t i) const override { return stamps_.at(CheckIndex(i)); }
   std::string FrameName(size_t i) const override { return names_.at(CheckIndex(i)); }
   geometry::PinholeCamera Camera() const override { return camera_; }
@@ -332,7 +332,7 @@ cv::Mat KittiOdometrySequence::ReadDepth(size_t i) const {
   return depth;
 }
 
-Frame KittiOdometrySequence::LoadFrame(size_t i) const {
+Frame KittiOdometrySequence::LoadFrame(size_t i, const FrameRequest& request) const {
   CheckIndex(i);
   Frame f;
   f.index = i;
@@ -348,12 +348,12 @@ Frame KittiOdometrySequence::LoadFrame(size_t i) const {
   } else {
     f.gray = std::move(left);
   }
-  if (!right_dir_.empty()) {
+  if (request.right && !right_dir_.empty()) {
     const fs::path right_file = ImagePath(right_dir_, i);
     f.right = ReadImage(right_file, right_color_);
     CheckSize(f.right, camera_, right_file, "right image");
   }
-  if (!depth_dir_.empty()) f.depth = ReadDepth(i);
+  if (request.depth && !depth_dir_.empty()) f.depth = ReadDepth(i);
   if (!gt_.empty()) f.T_world_cam = gt_[i];
   return f;
 }

@@ -7,9 +7,8 @@
 #include <fstream>
 #include <map>
 #include <numbers>
-#include <stdexcept>
-
 #include <opencv2/imgproc.hpp>
+#include <stdexcept>
 
 #include "io/depth_image.h"
 #include "io/error.h"
@@ -166,7 +165,8 @@ class KittiRawSequence final : public Sequence {
   std::string Format() const override { return "kitti-raw"; }
   fs::path Root() const override { return drive_dir_; }
   size_t NumFrames() const override { return names_.size(); }
-  Frame LoadFrame(size_t i) const override;
+  Frame LoadFrame(size_t i) const override { return LoadFrame(i, FrameRequest{}); }
+  Frame LoadFrame(size_t i, const FrameRequest& request) const override;
   double Timestamp(size_t i) const override { return stamps_.at(CheckIndex(i)); }
   std::string FrameName(size_t i) const override { return names_.at(CheckIndex(i)); }
   geometry::PinholeCamera Camera() const override { return camera_; }
@@ -405,7 +405,7 @@ std::vector<Channel> KittiRawSequence::Channels() const {
   return c;
 }
 
-Frame KittiRawSequence::LoadFrame(size_t i) const {
+Frame KittiRawSequence::LoadFrame(size_t i, const FrameRequest& request) const {
   CheckIndex(i);
   Frame f;
   f.index = i;
@@ -421,7 +421,7 @@ Frame KittiRawSequence::LoadFrame(size_t i) const {
   } else {
     f.gray = std::move(left);
   }
-  if (!right_dir_.empty()) {
+  if (request.right && !right_dir_.empty()) {
     const fs::path right_file = right_dir_ / (names_[i] + ".png");
     f.right = ReadImage(right_file, has_color_);
     CheckSize(f.right, camera_, right_file, "right image");

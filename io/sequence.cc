@@ -10,6 +10,13 @@
 
 namespace hsdslam::io {
 
+Frame Sequence::LoadFrame(size_t i, const FrameRequest& request) const {
+  Frame f = LoadFrame(i);
+  if (!request.right) f.right.release();
+  if (!request.depth) f.depth.release();
+  return f;
+}
+
 namespace fs = std::filesystem;
 
 std::string ChannelName(Channel c) {

@@ -4,11 +4,10 @@
 
 #include <filesystem>
 #include <memory>
+#include <opencv2/core.hpp>
 #include <optional>
 #include <string>
 #include <vector>
-
-#include <opencv2/core.hpp>
 
 #include "geometry/pinhole_camera.h"
 #include "geometry/se3.h"
@@ -37,6 +36,17 @@ struct LidarScan {
   std::vector<Eigen::Vector4f> points;
 };
 
+// What LoadFrame decodes besides the grey (and colour) image. A run whose depth comes from
+// elsewhere (a network, files) needs neither the right image nor the dataset's depth, and decoding
+// them was most of a KITTI-layout frame's load time.
+struct FrameRequest {
+  bool right = true;  // the rectified right image
+  bool depth = true;  // the dataset's own depth map (Frame::depth)
+  FrameRequest operator|(const FrameRequest& o) const {
+    return {right || o.right, depth || o.depth};
+  }
+};
+
 class Sequence {
  public:
   virtual ~Sequence() = default;
@@ -46,6 +56,9 @@ class Sequence {
   virtual size_t NumFrames() const = 0;
   // Loads frame i (images decoded). Throws IoError naming the file for unreadable data.
   virtual Frame LoadFrame(size_t i) const = 0;
+  // The same, leaving out what `request` does not ask for (readers that can skip decoding it do;
+  // the default loads everything and drops it).
+  virtual Frame LoadFrame(size_t i, const FrameRequest& request) const;
   virtual double Timestamp(size_t i) const = 0;
   virtual std::string FrameName(size_t i) const = 0;
   // Intrinsics of the left (colour where present, else grey) camera.

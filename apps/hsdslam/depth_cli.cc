@@ -1,9 +1,9 @@
 #include "apps/hsdslam/depth_cli.h"
 
+#include <spdlog/spdlog.h>
+
 #include <chrono>
 #include <stdexcept>
-
-#include <spdlog/spdlog.h>
 
 #include "io/error.h"
 
@@ -140,8 +140,8 @@ depth::DepthSourceOptions ResolveDepthOptions(const DepthCliOptions& o, const io
   d.scale.window = o.scale_window;
   d.scale.camera_height = height;
   d.scale.ground.fixed_normal = o.ground_normal == "level";
-  d.scale.lidar_fit = o.lidar_fit == "relative" ? depth::LidarFit::kRelative
-                                                : depth::LidarFit::kLeastSquares;
+  d.scale.lidar_fit =
+      o.lidar_fit == "relative" ? depth::LidarFit::kRelative : depth::LidarFit::kLeastSquares;
   d.scale_reference = o.scale_reference;
   if (d.scale.method == depth::ScaleMethod::kSparse && d.scale_reference.empty()) {
     d.scale_reference = seq.Has(io::Channel::kLidar) ? "lidar" : "stereo";
@@ -165,7 +165,7 @@ std::optional<FrameWithDepth> LoadFrameWithDepth(const io::Sequence& seq,
   FrameWithDepth f;
   auto t0 = Clock::now();
   try {
-    f.frame = seq.LoadFrame(index);
+    f.frame = seq.LoadFrame(index, source.Needs());  // decode only what the source reads
   } catch (const io::IoError& e) {
     spdlog::warn("frame {}: {} (skipped)", index, e.what());
     return std::nullopt;
