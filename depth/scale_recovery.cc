@@ -10,6 +10,8 @@
 #include <Eigen/Eigenvalues>
 #include <spdlog/spdlog.h>
 
+#include "io/timing.h"
+
 namespace hsdslam::depth {
 namespace {
 
@@ -53,12 +55,6 @@ bool PlaneFromPoints(const std::vector<Eigen::Vector3d>& pts, Eigen::Vector3d* n
   return std::isfinite(*c);
 }
 
-double Median(std::vector<double> v) {
-  const auto mid = v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2);
-  std::nth_element(v.begin(), mid, v.end());
-  return *mid;
-}
-
 // Ground with the normal fixed to (0, -1, 0): a 1-D RANSAC over the points' heights y.
 std::optional<GroundPlane> FitLevelGround(const std::vector<Eigen::Vector3d>& pts,
                                           const GroundPlaneOptions& options) {
@@ -90,7 +86,7 @@ std::optional<GroundPlane> FitLevelGround(const std::vector<Eigen::Vector3d>& pt
     std::vector<double> in;
     inliers(best_c, &in);
     if (in.empty()) break;
-    best_c = Median(std::move(in));
+    best_c = io::Median(std::move(in));
   }
   GroundPlane g;
   g.normal = Eigen::Vector3d(0, -1, 0);
@@ -151,10 +147,8 @@ std::optional<double> MedianRatioScale(const cv::Mat& depth, const cv::Mat& refe
   CheckPair(depth, reference);
   std::vector<double> ratios;
   ForEachPair(depth, reference, max_depth, [&](double d, double g) { ratios.push_back(g / d); });
-  if (static_cast<int>(ratios.size()) < min_points) return std::nullopt;
-  const auto mid = ratios.begin() + static_cast<std::ptrdiff_t>(ratios.size() / 2);
-  std::nth_element(ratios.begin(), mid, ratios.end());
-  return *mid;
+  if (ratios.empty() || static_cast<int>(ratios.size()) < min_points) return std::nullopt;
+  return io::Median(std::move(ratios));
 }
 
 void GroundPlaneOptions::Check() const {

@@ -11,19 +11,11 @@
 
 #include "io/depth_image.h"
 #include "io/error.h"
+#include "io/timing.h"
 
 namespace hsdslam::eval {
 
 namespace {
-
-double Median(std::vector<double> v) {
-  const size_t mid = v.size() / 2;
-  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid), v.end());
-  const double upper = v[mid];
-  if (v.size() % 2 == 1) return upper;
-  const double lower = *std::max_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid));
-  return 0.5 * (lower + upper);
-}
 
 void CheckDepthMat(const cv::Mat& m, const char* what) {
   if (m.empty()) throw std::invalid_argument(std::string(what) + " depth map is empty");
@@ -80,7 +72,7 @@ std::optional<ImageDepthResult> EvaluateDepthImage(const cv::Mat& pred_in, const
   ImageDepthResult result;
   result.valid_pixels = g.size();
   if (options.median_scaling) {
-    result.scale_ratio = Median(g) / Median(p);
+    result.scale_ratio = io::Median(g) / io::Median(p);
     for (double& v : p) v *= result.scale_ratio;
   }
   double abs_rel = 0, sq_rel = 0, sq = 0, sq_log = 0;
@@ -136,7 +128,7 @@ DepthEvaluation Accumulate(const std::vector<ImageDepthResult>& results) {
   m.a3 /= n;
   std::vector<double> ratios;
   for (const ImageDepthResult& r : results) ratios.push_back(r.scale_ratio);
-  ev.ratio_median = Median(ratios);
+  ev.ratio_median = io::Median(ratios);
   double sum = 0.0, sum_sq = 0.0;
   for (double r : ratios) {
     const double x = r / ev.ratio_median;
