@@ -315,7 +315,8 @@ TEST(TrajectoryMetrics, JsonHasTheDocumentedPaths) {
   EXPECT_GT(j["kitti"]["per_length"][0]["pairs"].get<int>(), 0);
 }
 
-// Reference values of REFERENCE-METRICS.md (independent implementation), to 4 digits.
+// Reference values of ../shared/docs/REFERENCE-METRICS.md (an independent implementation), to 4
+// digits.
 void ExpectSig4(double actual, double expected, const char* what) {
   EXPECT_NEAR(actual, expected, 5e-4 * std::abs(expected)) << what;
 }

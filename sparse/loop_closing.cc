@@ -207,11 +207,6 @@ void LoopClosing::SetLoopObserver(Observer observer) {
   observer_ = std::move(observer);
 }
 
-uint64_t LoopClosing::MapChanges() const {
-  std::lock_guard<std::mutex> lock(state_mutex_);
-  return map_changes_;
-}
-
 std::vector<LoopRecord> LoopClosing::Loops() const {
   std::lock_guard<std::mutex> lock(state_mutex_);
   return records_;
@@ -574,7 +569,6 @@ bool LoopClosing::ProcessKeyFrame(const std::shared_ptr<KeyFrame>& kf) {
       event.loop_index = records_.size();
       records_.push_back(record);
       ++stats_.loops;
-      ++map_changes_;
     }
     events.push_back(event);
     if (options_.global_ba) {
@@ -779,7 +773,6 @@ void LoopClosing::MergeLocked(GlobalBAJob& job, std::vector<LoopEvent>* events) 
     records_[job.loop_index].global_ba_merged = true;
   }
   ++stats_.global_ba_merged;
-  ++map_changes_;
 }
 
 std::optional<size_t> LoopClosing::PendingGlobalBAFrame() const {

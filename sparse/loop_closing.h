@@ -132,8 +132,6 @@ class LoopClosing {
   // poses over a correction (ORB-SLAM stops local mapping for it). Must outlive this object's
   // threads; null (the default) for none.
   void SetLocalMapping(LocalMapping* mapping) { mapping_ = mapping; }
-  // Incremented by every change of keyframe poses (correction, global BA merge).
-  uint64_t MapChanges() const;
   std::vector<LoopRecord> Loops() const;
   LoopClosingStats Stats() const;
 
@@ -173,11 +171,10 @@ class LoopClosing {
   std::set<std::pair<uint64_t, uint64_t>> loop_edges_;  // (smaller id, larger id)
   std::optional<uint64_t> last_loop_kf_;
 
-  mutable std::mutex state_mutex_;  // records_, stats_, observer_, map_changes_
+  mutable std::mutex state_mutex_;  // records_, stats_, observer_
   std::vector<LoopRecord> records_;
   LoopClosingStats stats_;
   Observer observer_;
-  uint64_t map_changes_ = 0;
 
   std::shared_ptr<GlobalBAJob> active_job_;  // guarded by the map mutex
   std::mutex gba_mutex_;  // guards jobs_; never taken while holding the map mutex

@@ -39,12 +39,6 @@ SparseSlam::SparseSlam(const geometry::PinholeCamera& camera, double baseline,
   loop_closing_->SetLocalMapping(local_mapping_.get());
   local_mapping_->SetKeyFrameObserver([this](const std::shared_ptr<KeyFrame>& kf) {
     loop_closing_->InsertKeyFrame(kf);
-    LocalMapping::KeyFrameObserver observer;
-    {
-      std::lock_guard<std::mutex> lock(observer_mutex_);
-      observer = keyframe_observer_;
-    }
-    if (observer) observer(kf);
   });
   tracking_ = std::make_unique<Tracking>(options_.tracking, vocabulary_, *map_, *database_,
                                          *local_mapping_);
@@ -129,11 +123,6 @@ void SparseSlam::Finish() {
   local_mapping_->WaitUntilIdle();
   loop_closing_->WaitUntilIdle();
   loop_closing_->MergeGlobalBA();
-}
-
-void SparseSlam::SetKeyFrameObserver(LocalMapping::KeyFrameObserver observer) {
-  std::lock_guard<std::mutex> lock(observer_mutex_);
-  keyframe_observer_ = std::move(observer);
 }
 
 void SparseSlam::SetLoopObserver(LoopClosing::Observer observer) {

@@ -1,5 +1,5 @@
 // The sparse SLAM system: ORB extraction, tracking and local mapping over one map. It knows nothing
-// of the dense map; a loop closer can subscribe to processed keyframes.
+// of the dense map; loop closing works on the keyframes local mapping has finished.
 #pragma once
 
 #include <memory>
@@ -109,8 +109,6 @@ class SparseSlam {
   size_t NumKeyFrames() const;
   size_t NumMapPoints() const;
   LocalMappingStats MappingStats() const { return local_mapping_->Stats(); }
-  // Receives every keyframe local mapping has finished (the loop closer gets them too).
-  void SetKeyFrameObserver(LocalMapping::KeyFrameObserver observer);
   // Receives each accepted loop (from the loop-closing or global-BA thread).
   void SetLoopObserver(LoopClosing::Observer observer);
   std::vector<LoopRecord> Loops() const { return loop_closing_->Loops(); }
@@ -134,8 +132,6 @@ class SparseSlam {
   std::unique_ptr<KeyFrameDatabase> database_;
   std::unique_ptr<LocalMapping> local_mapping_;  // after map_: its thread stops first
   std::unique_ptr<LoopClosing> loop_closing_;
-  mutable std::mutex observer_mutex_;
-  LocalMapping::KeyFrameObserver keyframe_observer_;
   std::unique_ptr<Tracking> tracking_;
   std::optional<double> last_timestamp_;
 };
