@@ -56,6 +56,18 @@ add_subdirectory(pipeline)  # composes sparse and dense
 # Libraries the hsdslam program links; each module adds itself above the apps.
 set(HSDSLAM_APP_LIBS hsdslam::geometry hsdslam::io hsdslam::sparse hsdslam::depth hsdslam::eval hsdslam::dense hsdslam::synth hsdslam::pipeline)
 add_subdirectory(apps)
+install(TARGETS hsdslam RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+
+# cmake --install: hsdslamConfig.cmake finds the dependencies and imports hsdslam::<module>.
+include(CMakePackageConfigHelpers)
+set(HSDSLAM_CMAKE_DIR ${CMAKE_INSTALL_LIBDIR}/cmake/hsdslam)
+install(EXPORT hsdslamTargets NAMESPACE hsdslam:: DESTINATION ${HSDSLAM_CMAKE_DIR})
+configure_package_config_file(cmake/hsdslamConfig.cmake.in
+  ${CMAKE_CURRENT_BINARY_DIR}/hsdslamConfig.cmake INSTALL_DESTINATION ${HSDSLAM_CMAKE_DIR})
+write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/hsdslamConfigVersion.cmake
+  COMPATIBILITY SameMinorVersion)
+install(FILES ${CMAKE_CURRENT_BINARY_DIR}/hsdslamConfig.cmake
+  ${CMAKE_CURRENT_BINARY_DIR}/hsdslamConfigVersion.cmake DESTINATION ${HSDSLAM_CMAKE_DIR})
 if(HSDSLAM_BUILD_TESTS)
   add_subdirectory(tests)
 endif()

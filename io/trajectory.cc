@@ -91,9 +91,9 @@ Trajectory ReadKittiTrajectory(const std::filesystem::path& file, double rate_hz
       traj.stamps.push_back(v[0]);
       traj.poses.push_back(PoseFrom12(v.data() + 1, file, line_no));
     } else {
-      throw IoError(file, line_no,
-                    "expected 12 numbers (or 13 with a timestamp), found " +
-                        std::to_string(v.size()));
+      throw IoError(
+          file, line_no,
+          "expected 12 numbers (or 13 with a timestamp), found " + std::to_string(v.size()));
     }
   }
   if (traj.empty()) throw IoError(file, "no poses in file");
@@ -110,9 +110,9 @@ Trajectory ReadTumTrajectory(const std::filesystem::path& file) {
     if (IsBlankOrComment(line)) continue;
     const std::vector<double> v = ParseNumbers(line, file, line_no);
     if (v.size() != 8) {
-      throw IoError(file, line_no,
-                    "expected 8 numbers (t tx ty tz qx qy qz qw), found " +
-                        std::to_string(v.size()));
+      throw IoError(
+          file, line_no,
+          "expected 8 numbers (t tx ty tz qx qy qz qw), found " + std::to_string(v.size()));
     }
     const Eigen::Quaterniond q(v[7], v[4], v[5], v[6]);
     const double norm = q.norm();
@@ -145,9 +145,9 @@ Trajectory ReadTrajectory(const std::filesystem::path& file, TrajectoryFormat* d
       if (detected) *detected = TrajectoryFormat::kKitti;
       return ReadKittiTrajectory(file);
     }
-    throw IoError(file, line_no,
-                  "cannot tell the format: " + std::to_string(n) +
-                      " numbers (TUM has 8, KITTI 12 or 13)");
+    throw IoError(
+        file, line_no,
+        "cannot tell the format: " + std::to_string(n) + " numbers (TUM has 8, KITTI 12 or 13)");
   }
   throw IoError(file, "no poses in file");
 }
@@ -177,18 +177,22 @@ void WriteKittiTrajectory(const std::filesystem::path& file, const Trajectory& t
 
 void WriteTumTrajectory(const std::filesystem::path& file, const Trajectory& traj) {
   if (traj.stamps.size() != traj.poses.size()) {
-    throw IoError(file, "trajectory has " + std::to_string(traj.stamps.size()) +
-                            " stamps for " + std::to_string(traj.poses.size()) + " poses");
+    throw IoError(file, "trajectory has " + std::to_string(traj.stamps.size()) + " stamps for " +
+                            std::to_string(traj.poses.size()) + " poses");
   }
   std::ofstream out = OpenForWriting(file);
-  for (size_t i = 0; i < traj.size(); ++i) {
-    const Vec3& t = traj.poses[i].Translation();
-    const Eigen::Quaterniond& q = traj.poses[i].Rotation().Quaternion();
-    out << std::fixed << std::setprecision(6) << traj.stamps[i] << std::defaultfloat
-        << std::setprecision(9) << ' ' << t.x() << ' ' << t.y() << ' ' << t.z() << ' ' << q.x()
-        << ' ' << q.y() << ' ' << q.z() << ' ' << q.w() << '\n';
-  }
+  for (size_t i = 0; i < traj.size(); ++i) out << TumLine(traj.stamps[i], traj.poses[i]);
   if (!out) throw IoError(file, "write failed");
+}
+
+std::string TumLine(double stamp, const SE3& T_world_cam) {
+  std::ostringstream out;
+  const Vec3& t = T_world_cam.Translation();
+  const Eigen::Quaterniond& q = T_world_cam.Rotation().Quaternion();
+  out << std::fixed << std::setprecision(6) << stamp << std::defaultfloat << std::setprecision(9)
+      << ' ' << t.x() << ' ' << t.y() << ' ' << t.z() << ' ' << q.x() << ' ' << q.y() << ' '
+      << q.z() << ' ' << q.w() << '\n';
+  return out.str();
 }
 
 }  // namespace hsdslam::io

@@ -2,6 +2,7 @@
 #pragma once
 
 #include <filesystem>
+#include <string>
 #include <vector>
 
 #include "geometry/se3.h"
@@ -9,7 +10,7 @@
 namespace hsdslam::io {
 
 struct Trajectory {
-  std::vector<double> stamps;  // seconds; for KITTI files the frame index / rate
+  std::vector<double> stamps;        // seconds; for KITTI files the frame index / rate
   std::vector<geometry::SE3> poses;  // T_world_cam
   size_t size() const { return poses.size(); }
   bool empty() const { return poses.empty(); }
@@ -27,5 +28,7 @@ Trajectory ReadTrajectory(const std::filesystem::path& file, TrajectoryFormat* d
 
 void WriteKittiTrajectory(const std::filesystem::path& file, const Trajectory& traj);
 void WriteTumTrajectory(const std::filesystem::path& file, const Trajectory& traj);
+// One line of a TUM file (with its newline), as WriteTumTrajectory writes it.
+std::string TumLine(double stamp, const geometry::SE3& T_world_cam);
 
 }  // namespace hsdslam::io

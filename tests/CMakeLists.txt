@@ -50,3 +50,21 @@ target_link_libraries(dense_rendered_tests PRIVATE hsdslam::dense hsdslam::synth
   GTest::gtest_main hsdslam_options)
 gtest_discover_tests(dense_rendered_tests DISCOVERY_TIMEOUT 60
   PROPERTIES ENVIRONMENT "HSDSLAM_SHARED=${HSDSLAM_SHARED_DIR}")
+
+# Faults a run survives (bad images, depth and LiDAR files, black frames, SIGINT), end to end.
+add_executable(cli_faults_tests cli_faults_test.cc)
+target_link_libraries(cli_faults_tests PRIVATE ${OpenCV_LIBS} hsdslam_testing GTest::gtest_main
+  nlohmann_json::nlohmann_json hsdslam_options)
+target_compile_definitions(cli_faults_tests PRIVATE HSDSLAM_BINARY="$<TARGET_FILE:hsdslam>")
+add_dependencies(cli_faults_tests hsdslam)
+gtest_discover_tests(cli_faults_tests DISCOVERY_TIMEOUT 60
+  PROPERTIES ENVIRONMENT "HSDSLAM_SHARED=${HSDSLAM_SHARED_DIR}")
+
+# --config / --print-config round trip of the tracking commands.
+add_executable(cli_config_tests cli_config_test.cc)
+target_link_libraries(cli_config_tests PRIVATE hsdslam_testing GTest::gtest_main
+  nlohmann_json::nlohmann_json hsdslam_options)
+target_compile_definitions(cli_config_tests PRIVATE HSDSLAM_BINARY="$<TARGET_FILE:hsdslam>")
+add_dependencies(cli_config_tests hsdslam)
+gtest_discover_tests(cli_config_tests DISCOVERY_TIMEOUT 60
+  PROPERTIES ENVIRONMENT "HSDSLAM_SHARED=${HSDSLAM_SHARED_DIR}")

@@ -1,11 +1,11 @@
 // System tests of `hsdslam run`, the hybrid system: the program as a user runs it, on a drive the
 // program renders itself.
+#include <gtest/gtest.h>
+
 #include <filesystem>
 #include <fstream>
-#include <string>
-
-#include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
+#include <string>
 
 #include "tests/cli.h"
 #include "tests/testing.h"
@@ -38,12 +38,13 @@ TEST(CliRun, WritesTheTrajectoryMapAndSummaryOfARenderedDrive) {
   ASSERT_EQ(r.code, 0) << r.output;
   r = RunHsdslam("run " + Quote(dir / "seq") + " --depth gt --out " + Quote(dir / "out"));
   ASSERT_EQ(r.code, 0) << r.output;
-  for (const char* f : {"trajectory.tum", "trajectory.kitti", "sparse_trajectory.tum", "map.ply",
-                        "loops.csv", "timing.csv", "summary.json", "render_final.png"}) {
+  for (const char* f :
+       {"trajectory.tum", "trajectory.kitti", "sparse_trajectory.tum", "map.ply", "loops.csv",
+        "frames.csv", "trajectory_online.tum", "summary.json", "render_final.png"}) {
     EXPECT_TRUE(std::filesystem::exists(dir / "out" / f)) << f;
   }
   EXPECT_EQ(CountLines(dir / "out" / "trajectory.kitti"), static_cast<size_t>(frames));
-  EXPECT_EQ(CountLines(dir / "out" / "timing.csv"), static_cast<size_t>(frames) + 1);
+  EXPECT_EQ(CountLines(dir / "out" / "frames.csv"), static_cast<size_t>(frames) + 1);
   EXPECT_EQ(CountLines(dir / "out" / "loops.csv"), 1u);  // the header: no revisit
   const nlohmann::json s = ReadJson(dir / "out" / "summary.json");
   EXPECT_EQ(s["frames"].get<int>(), frames);

@@ -1,39 +1,31 @@
 // hsdslam dense: dense-only RGB-D SLAM (ElasticFusion mode without loop closure): frame-to-model
 // tracking from a constant-velocity prediction of the pose and surfel fusion, writing the
 // trajectory, the map, timings and PNG renders.
-#include <algorithm>
-#include <chrono>
-#include <filesystem>
-#include <fstream>
-#include <map>
+#include <memory>
+#include <stdexcept>
 #include <string>
-#include <vector>
-
-#include <nlohmann/json.hpp>
-#include <spdlog/spdlog.h>
 
 #include "apps/hsdslam/commands.h"
-#include "apps/hsdslam/json_file.h"
+#include "apps/hsdslam/config_cli.h"
 #include "apps/hsdslam/depth_cli.h"
-#include "apps/hsdslam/progress.h"
+#include "apps/hsdslam/sparse_cli.h"
 #include "dense/dense_slam.h"
-#include "dense/render.h"
-#include "dense/surfel_export.h"
-#include "io/error.h"
-#include "io/ply.h"
 #include "io/sequence.h"
-#include "io/trajectory.h"
+#include "io/undistorted_sequence.h"
+#include "pipeline/options_json.h"
+#include "pipeline/sequence_runner.h"
+#include "pipeline/slam_systems.h"
+#include "pipeline/stop_signal.h"
 
 namespace hsdslam::app {
 namespace {
-
-namespace fs = std::filesystem;
 
 struct DenseArgs {
   std::string sequence;
   std::string out;
   DepthCliOptions depth;
   size_t frames = 0;  // 0 = all
+  size_t first = 0;
   // The library's defaults (the reasons are in dense/frame_to_model_tracker.h, dense_slam.h).
   float max_depth = dense::DenseSlamOptions{}.prediction_max_depth;
   float w_rgb = 0.0f;  // ICP only: see TrackerOptions::w_rgb
@@ -47,23 +39,11 @@ struct DenseArgs {
   float stable_coverage = dense::DenseSlamOptions{}.stable_tracking_coverage;
   bool prealign = false;
   bool filtered_vertices = false;
+  ConfigCli config;
 };
 
-double Median(std::vector<double> v) {
-  if (v.empty()) return 0.0;
-  auto mid = v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2);
-  std::nth_element(v.begin(), mid, v.end());
-  return *mid;
-}
-
-int RunDense(const DenseArgs& args) {
-  const auto seq = io::OpenSequence(args.sequence);
-  auto source = MakeDepthSourceFromCli(args.depth, *seq);
-  const size_t n = args.frames > 0 ? std::min(args.frames, seq->NumFrames()) : seq->NumFrames();
-  if (n == 0) throw io::IoError(args.sequence, "the sequence has no frames");
-  const fs::path out(args.out);
-  fs::create_directories(out);
-
+// Every option of a dense run, resolved for the sequence, as JSON (see config_cli.h).
+nlohmann::json DenseConfig(const DenseArgs& args, const io::Sequence& seq) {
   dense::DenseSlamOptions options;
   options.preprocess.max_depth = args.max_depth;
   options.prediction_max_depth = args.max_depth;
@@ -77,88 +57,37 @@ int RunDense(const DenseArgs& args) {
   options.stable_tracking_coverage = args.stable_coverage;
   options.tracker.rotation_prealign = args.prealign;
   options.tracker.filtered_live_vertices = args.filtered_vertices;
+  return {{"command", "dense"},
+          {"first", args.first},
+          {"frames", args.frames},
+          {"render", !args.no_render},
+          {"depth", pipeline::ToJson(ResolveDepthOptions(args.depth, seq))},
+          {"dense", pipeline::ToJson(options)}};
+}
+
+int RunDense(const DenseArgs& args, const DenseArgs& defaults) {
+  const pipeline::StopOnSignals stop;
+  // The dense side needs an undistorted camera (TUM freiburg1/2): remove the distortion once.
+  const auto seq = io::UndistortIfNeeded(io::OpenSequence(args.sequence));
+  const nlohmann::json config =
+      EffectiveConfig(DenseConfig(defaults, *seq), DenseConfig(args, *seq), args.config.file);
+  size_t first = 0, frames = 0;
+  ReadRange(config, *seq, &first, &frames);
+  depth::DepthSourceOptions depth_options;
+  pipeline::MergeJson(config.at("depth"), "depth", &depth_options);
+  dense::DenseSlamOptions options;
+  pipeline::MergeJson(config.at("dense"), "dense", &options);
   options.Check();
-  dense::DenseSlam slam(seq->Camera(), options);
-
-  std::ofstream csv(out / "timing.csv");
-  if (!csv) throw io::IoError(out / "timing.csv", "cannot write");
-  csv << "frame,name,tracked,fused,load_ms,depth_ms,preprocess_ms,tracking_ms,prediction_ms,"
-         "fusion_ms,total_ms,surfels,surfels_in_view,icp_inliers,icp_rms_m,rgb_inliers,"
-         "max_cov_diag,init,failure\n";
-  io::Trajectory traj;
-  std::vector<double> t_track, t_fuse, t_pred, t_total;
-  size_t tracked = 0;
-  std::map<std::string, size_t> inits;
-  size_t repeated = 0;
-  ProgressBar bar("dense", n);
-  for (size_t i = 0; i < n; ++i) {
-    auto t0 = std::chrono::steady_clock::now();
-    const io::Frame frame = seq->LoadFrame(i);
-    const double load_ms =
-        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-    t0 = std::chrono::steady_clock::now();
-    const depth::DepthMap dm = source->ComputeFrame(*seq, frame);
-    const double depth_ms =
-        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-    const cv::Mat& image = frame.color.empty() ? frame.gray : frame.color;
-    const dense::DenseFrameResult r = slam.Process(image, dm.depth);
-    tracked += r.tracked;
-    if (r.tracked && !r.init.empty()) ++inits[r.init];
-    repeated += r.repeated_depth;
-    traj.stamps.push_back(frame.timestamp);
-    traj.poses.push_back(r.T_world_cam);
-    const double total = r.ms_preprocess + r.ms_tracking + r.ms_prediction + r.ms_fusion;
-    t_track.push_back(r.ms_tracking);
-    t_fuse.push_back(r.ms_fusion);
-    t_pred.push_back(r.ms_prediction);
-    t_total.push_back(total);
-    std::string why = r.failure;
-    std::replace(why.begin(), why.end(), ',', ';');
-    csv << i << ',' << frame.name << ',' << r.tracked << ',' << r.fused << ',' << load_ms << ','
-        << depth_ms << ',' << r.ms_preprocess << ',' << r.ms_tracking << ',' << r.ms_prediction
-        << ',' << r.ms_fusion << ',' << total << ',' << r.surfels << ',' << r.surfels_in_view << ','
-        << r.tracking.icp_inliers << ',' << r.tracking.icp_rms << ',' << r.tracking.rgb_inliers
-        << ',' << r.tracking.max_cov_diag << ',' << r.init << ',' << why << '\n';
-    if (!r.tracked) spdlog::debug("frame {}: tracking failed: {}", i, r.failure);
-    bar.Update(i + 1);
+  if (args.config.print) {
+    PrintConfig(config);
+    return 0;
   }
-  io::WriteTumTrajectory(out / "trajectory.tum", traj);
-  io::WriteKittiTrajectory(out / "trajectory.kitti", traj);
-  const io::PointCloud cloud = dense::StableSurfelCloud(slam.map());
-  io::WritePly(out / "map.ply", cloud);
-  if (!args.no_render && !traj.poses.empty()) {
-    // Stable surfels of any age, from the last pose, and from above (up = the first camera's -y).
-    dense::WritePng(out / "render_final.png",
-                    dense::RenderView(slam.map(), slam.camera(), traj.poses.back(), {}));
-    const Eigen::Vector3d up = traj.poses.front().RotationMatrix() * Eigen::Vector3d(0, -1, 0);
-    const dense::BirdseyeView top = dense::RenderBirdseye(slam.map(), up, {});
-    if (top.image.empty()) {
-      spdlog::warn("dense: no stable surfels, no bird's-eye render");
-    } else {
-      dense::WritePng(out / "render_birdseye.png", top.image);
-    }
-  }
-
-  nlohmann::json summary;
-  summary["sequence"] = args.sequence;
-  summary["depth_source"] = source->Name();
-  summary["frames"] = n;
-  summary["tracked"] = tracked;
-  summary["failed"] = n - tracked - repeated;  // repeated depth frames are not failures
-  summary["surfels"] = slam.map().size();
-  summary["stable_surfels"] = cloud.size();
-  summary["tracked_from"] = inits;
-  summary["repeated_depth_frames"] = repeated;  // not tracked: pose predicted, not fused
-  summary["median_ms"] = {{"tracking", Median(t_track)},
-                          {"prediction", Median(t_pred)},
-                          {"fusion", Median(t_fuse)},
-                          {"total", Median(t_total)}};
-  const double med = Median(t_total);
-  summary["median_fps"] = med > 0 ? 1000.0 / med : 0.0;
-  WriteJsonFile(out / "summary.json", summary);
-  spdlog::info("dense: {} frames, {} tracked, {} surfels ({} stable), median {:.1f} ms/frame -> {}",
-               n, tracked, slam.map().size(), cloud.size(), med, out.string());
-  return 0;
+  if (args.out.empty()) throw std::invalid_argument("--out DIR is required");
+  const std::unique_ptr<depth::DepthSource> source = depth::MakeDepthSource(depth_options);
+  source->CheckSequence(*seq);
+  pipeline::DenseSystem system(seq->Camera(), options,
+                               {.enabled = config.at("render").get<bool>()});
+  return RunSequence(*seq, *source, system, first, frames, args.out, config, stop);
 }
 
 }  // namespace
@@ -167,12 +96,15 @@ void AddDenseCommand(CLI::App& app) {
   auto args = std::make_shared<DenseArgs>();
   args->depth.source = "sensor";
   auto* sub = app.add_subcommand(
-      "dense", "Dense-only RGB-D SLAM: surfel fusion with frame-to-model tracking (no loop closure)");
+      "dense",
+      "Dense-only RGB-D SLAM: surfel fusion with frame-to-model tracking (no loop closure)");
   sub->add_option("SEQUENCE", args->sequence, "Sequence folder (7-Scenes, TUM RGB-D, KITTI, ...)")
       ->required();
-  sub->add_option("--out", args->out, "Output folder")->required();
+  sub->add_option("--out", args->out, "Output folder (not needed with --print-config)");
   AddDepthOptions(*sub, args->depth);
-  sub->add_option("--frames", args->frames, "Process only the first N frames (0 = all)");
+  sub->add_option("--frames", args->frames, "Number of frames to process (0 = all)")
+      ->capture_default_str();
+  sub->add_option("--first", args->first, "First frame to process")->capture_default_str();
   sub->add_option("--depth-cutoff", args->max_depth,
                   "Fuse and track only depth up to this (metres; EF indoor default 3)")
       ->capture_default_str();
@@ -205,14 +137,19 @@ void AddDenseCommand(CLI::App& app) {
                   "(0 = always all active surfels)")
       ->capture_default_str();
   sub->add_flag("--prealign", args->prealign, "Rotation-only photometric pre-alignment");
-  sub->add_flag("--filtered-vertices", args->filtered_vertices,
-                "Track with points from the bilateral-filtered depth (EF) instead of the raw depth");
+  sub->add_flag(
+      "--filtered-vertices", args->filtered_vertices,
+      "Track with points from the bilateral-filtered depth (EF) instead of the raw depth");
+  AddConfigOptions(*sub, args->config);
   sub->footer(
-      "Writes OUT/trajectory.tum, OUT/trajectory.kitti, OUT/map.ply (stable surfels), "
-      "OUT/timing.csv, OUT/summary.json, and renders of the stable surfels from the last pose "
-      "(OUT/render_final.png) and from above (OUT/render_birdseye.png).\n\nExample:\n"
+      "Writes OUT/trajectory.tum (tracked frames), OUT/trajectory.kitti (one line per frame), "
+      "OUT/trajectory_online.tum, OUT/map.ply (stable surfels), OUT/frames.csv (per-frame "
+      "status and timing), OUT/summary.json, and renders of the stable surfels from the last pose "
+      "(OUT/render_final.png) and from above (OUT/render_birdseye.png). Ctrl-C stops after the "
+      "current frame and still writes every output.\n\nExample:\n"
       "  hsdslam dense ../shared/data/7scenes --depth sensor --out runs/7scenes-dense");
-  sub->callback([args] { RunCommand([args] { return RunDense(*args); }); });
+  const auto defaults = std::make_shared<const DenseArgs>(*args);
+  sub->callback([args, defaults] { RunCommand([&] { return RunDense(*args, *defaults); }); });
 }
 
 }  // namespace hsdslam::app

@@ -1,36 +1,25 @@
 // `hsdslam run SEQUENCE --out DIR [--depth SOURCE]`: the hybrid system. The sparse tracker's pose
 // starts the dense frame-to-model alignment, the refined pose fuses the frame into the surfel
 // map, and sparse loop closures bend the map through a deformation graph.
-#include <fmt/format.h>
-#include <spdlog/spdlog.h>
-
-#include <algorithm>
-#include <chrono>
-#include <filesystem>
-#include <fstream>
-#include <map>
-#include <nlohmann/json.hpp>
+#include <memory>
+#include <stdexcept>
 #include <string>
-#include <vector>
 
 #include "apps/hsdslam/commands.h"
+#include "apps/hsdslam/config_cli.h"
 #include "apps/hsdslam/depth_cli.h"
-#include "apps/hsdslam/json_file.h"
-#include "apps/hsdslam/progress.h"
 #include "apps/hsdslam/sparse_cli.h"
-#include "dense/render.h"
-#include "dense/surfel_export.h"
-#include "io/error.h"
-#include "io/ply.h"
 #include "io/sequence.h"
-#include "io/trajectory.h"
+#include "io/undistorted_sequence.h"
 #include "pipeline/hybrid_slam.h"
+#include "pipeline/options_json.h"
+#include "pipeline/sequence_runner.h"
+#include "pipeline/slam_systems.h"
+#include "pipeline/stop_signal.h"
 
 namespace hsdslam::app {
 
 namespace {
-
-namespace fs = std::filesystem;
 
 struct RunArgs {
   std::string sequence;
@@ -38,37 +27,18 @@ struct RunArgs {
   float max_depth = dense::DenseSlamOptions{}.prediction_max_depth;
   float icp_max_rms = dense::TrackerOptions{}.max_icp_rms_m;
   int node_every = pipeline::LoopDeformationOptions().node_every_n_surfels;
-  bool no_loops = false;
   bool no_deform = false;
   bool no_render = false;
   SparseCliOptions sparse;
   DepthCliOptions depth;
+  ConfigCli config;
 };
 
-double MsSince(std::chrono::steady_clock::time_point t0) {
-  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-}
-
-double Median(std::vector<double> v) {
-  if (v.empty()) return 0.0;
-  auto mid = v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2);
-  std::nth_element(v.begin(), mid, v.end());
-  return *mid;
-}
-
-int RunHybrid(const RunArgs& args) {
-  const auto t_start = std::chrono::steady_clock::now();
-  const std::unique_ptr<io::Sequence> seq = io::OpenSequence(args.sequence);
-  const size_t end = CheckedEndFrame(*seq, args.sparse);
-  const std::unique_ptr<depth::DepthSource> depth_source = MakeDepthSourceFromCli(args.depth, *seq);
-  const fs::path out = args.out;
-  fs::create_directories(out);
-
-  const geometry::PinholeCamera camera = seq->Camera();
+// Every option of a hybrid run, resolved for the sequence, as JSON (see config_cli.h).
+nlohmann::json HybridConfig(const RunArgs& args, const io::Sequence& seq) {
+  const depth::DepthSourceOptions depth = ResolveDepthOptions(args.depth, seq);
   pipeline::HybridSlamOptions options;
-  ApplySparseCliOptions(args.sparse, camera, depth_source->Name(), &options.sparse);
-  options.sparse.tracking.fps = seq->RateHz() > 0 ? seq->RateHz() : 30.0;
-  options.sparse.loops.enabled = !args.no_loops;
+  ApplySparseCliOptions(args.sparse, seq, depth.source, &options.sparse);
   // The dense side as `hsdslam dense` runs it (ICP only: colour is not registered to depth on
   // every dataset; see TrackerOptions::w_rgb).
   options.dense.tracker.w_rgb = 0.0f;
@@ -77,153 +47,45 @@ int RunHybrid(const RunArgs& args) {
   options.dense.tracker.max_icp_rms_m = args.icp_max_rms;
   options.deform_on_loops = !args.no_deform;
   options.deformation.node_every_n_surfels = args.node_every;
+  return {{"command", "run"},
+          {"first", args.sparse.first},
+          {"frames", args.sparse.frames},
+          {"vocabulary", {{"file", args.sparse.vocab}, {"train_frames", args.sparse.vocab_frames}}},
+          {"baseline", ResolvedBaseline(args.sparse, seq)},
+          {"render", !args.no_render},
+          {"depth", pipeline::ToJson(depth)},
+          {"hybrid", pipeline::ToJson(options)}};
+}
+
+int RunHybrid(const RunArgs& args, const RunArgs& defaults) {
+  const pipeline::StopOnSignals stop;  // before the tracker starts its threads
+  // The dense side needs an undistorted camera (TUM freiburg1/2): remove the distortion once.
+  const std::unique_ptr<io::Sequence> seq = io::UndistortIfNeeded(io::OpenSequence(args.sequence));
+  const nlohmann::json config =
+      EffectiveConfig(HybridConfig(defaults, *seq), HybridConfig(args, *seq), args.config.file);
+  size_t first = 0, frames = 0;
+  ReadRange(config, *seq, &first, &frames);
+  depth::DepthSourceOptions depth_options;
+  pipeline::MergeJson(config.at("depth"), "depth", &depth_options);
+  pipeline::HybridSlamOptions options;
+  pipeline::MergeJson(config.at("hybrid"), "hybrid", &options);
   options.Check();
+  if (args.config.print) {
+    PrintConfig(config);
+    return 0;
+  }
+  if (args.out.empty()) throw std::invalid_argument("--out DIR is required");
+  const std::unique_ptr<depth::DepthSource> depth_source = depth::MakeDepthSource(depth_options);
+  depth_source->CheckSequence(*seq);
 
-  const VocabularyChoice vocab =
-      LoadOrTrainVocabulary(args.sparse.vocab, *seq, args.sparse.first, end,
-                            args.sparse.vocab_frames, options.sparse.orb);
-  spdlog::info("vocabulary: {} words ({}), {:.0f} ms", vocab.vocabulary->NumWords(), vocab.origin,
-               vocab.ms);
-  pipeline::HybridSlam slam(camera, seq->Baseline(), vocab.vocabulary, options);
-
-  std::ofstream timing(out / "timing.csv");
-  if (!timing) throw io::IoError(out / "timing.csv", "cannot write");
-  timing << "frame,timestamp,sparse_state,pose_source,dense_tracked,fused,keyframe,loops,load_ms,"
-            "depth_ms,sparse_ms,dense_ms,dense_tracking_ms,dense_prediction_ms,dense_fusion_ms,"
-            "loop_ms,total_ms,surfels\n";
-  std::map<std::string, size_t> sources, states;
-  std::vector<double> t_total, t_sparse, t_dense, t_depth;
-  size_t unreadable = 0;
-  ProgressBar progress("run", end - args.sparse.first);
-  for (size_t i = args.sparse.first; i < end; ++i) {
-    std::optional<FrameWithDepth> loaded = LoadFrameWithDepth(*seq, *depth_source, i);
-    if (!loaded) {
-      ++unreadable;
-      progress.Update(i + 1 - args.sparse.first);
-      continue;
-    }
-    const io::Frame& frame = loaded->frame;
-    const double load_ms = loaded->load_ms, depth_ms = loaded->depth_ms;
-    const cv::Mat& image = frame.color.empty() ? frame.gray : frame.color;
-    const pipeline::HybridFrameResult r =
-        slam.Process(image, frame.gray, loaded->depth, i, frame.timestamp);
-    ++sources[r.pose_source];
-    ++states[sparse::TrackingStateName(r.sparse.state)];
-    const dense::DenseFrameResult& d = r.dense;
-    const double total = load_ms + depth_ms + r.ms_sparse + r.ms_loop + r.ms_dense;
-    t_total.push_back(total);
-    t_sparse.push_back(r.ms_sparse);
-    t_dense.push_back(r.ms_dense);
-    t_depth.push_back(depth_ms);
-    timing << fmt::format(
-        "{},{:.6f},{},{},{},{},{},{},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},"
-        "{:.3f},{}\n",
-        i, frame.timestamp, sparse::TrackingStateName(r.sparse.state), r.pose_source,
-        d.tracked ? 1 : 0, d.fused ? 1 : 0, r.sparse.keyframe ? 1 : 0, r.loops_applied, load_ms,
-        depth_ms, r.ms_sparse, r.ms_dense, d.ms_tracking, d.ms_prediction, d.ms_fusion, r.ms_loop,
-        total, d.surfels);
-    progress.Update(i + 1 - args.sparse.first);
-  }
-  progress.Finish();
-  slam.Finish();
-
-  // Poses after every deformation (Results() holds them bent with the map).
-  io::Trajectory est;
-  std::vector<size_t> frames;
-  for (const pipeline::HybridFrameResult& r : slam.Results()) {
-    est.stamps.push_back(r.timestamp);
-    est.poses.push_back(r.T_world_cam);
-    frames.push_back(r.index);
-  }
-  io::WriteTumTrajectory(out / "trajectory.tum", est);
-  io::WriteKittiTrajectory(out / "trajectory.kitti", est);
-  io::Trajectory sparse_traj;
-  std::vector<size_t> sparse_frames;
-  for (const auto& e : slam.sparse().Trajectory()) {
-    sparse_traj.stamps.push_back(e.timestamp);
-    sparse_traj.poses.push_back(e.T_world_cam);
-    sparse_frames.push_back(e.index);
-  }
-  io::WriteTumTrajectory(out / "sparse_trajectory.tum", sparse_traj);
-  const io::PointCloud cloud = dense::StableSurfelCloud(slam.map());
-  io::WritePly(out / "map.ply", cloud);
-  if (!args.no_render && !est.poses.empty()) {
-    dense::WritePng(out / "render_final.png",
-                    dense::RenderView(slam.map(), camera, est.poses.back(), {}));
-    const Eigen::Vector3d up = est.poses.front().RotationMatrix() * Eigen::Vector3d(0, -1, 0);
-    const dense::BirdseyeView top = dense::RenderBirdseye(slam.map(), up, {});
-    if (!top.image.empty()) dense::WritePng(out / "render_birdseye.png", top.image);
-  }
-  {
-    std::ofstream f(out / "loops.csv");
-    if (!f) throw io::IoError(out / "loops.csv", "cannot write");
-    f << "frame,loop_keyframe_frame,matched_frame,stage,deformed,constraints,nodes,"
-         "mean_error_before_m,mean_error_after_m,ms,outcome\n";
-    for (const pipeline::HybridLoopRecord& l : slam.Loops()) {
-      std::string why = l.outcome;
-      std::replace(why.begin(), why.end(), ',', ';');
-      f << fmt::format("{},{},{},{},{},{},{},{:.4f},{:.4f},{:.1f},{}\n", l.frame_index,
-                       l.loop_keyframe_frame, l.matched_frame, l.stage, l.deformed ? 1 : 0,
-                       l.constraints, l.nodes, l.mean_error_before_m, l.mean_error_after_m, l.ms,
-                       why);
-      spdlog::info("loop ({}) at frame {}: keyframe of frame {} -> frame {}: {}", l.stage,
-                   l.frame_index, l.loop_keyframe_frame, l.matched_frame, l.outcome);
-    }
-    if (!f) throw io::IoError(out / "loops.csv", "write failed");
-  }
-
-  nlohmann::json summary;
-  summary["sequence"] = seq->Root().string();
-  summary["format"] = seq->Format();
-  summary["frames"] = end - args.sparse.first;
-  summary["first_frame"] = args.sparse.first;
-  summary["frames_unreadable"] = unreadable;
-  summary["frames_with_pose"] = est.poses.size();
-  summary["depth_source"] = depth_source->Name();
-  summary["depth_weight"] = options.sparse.depth_weight;
-  summary["vocabulary"] = {
-      {"origin", vocab.origin}, {"words", vocab.vocabulary->NumWords()}, {"build_ms", vocab.ms}};
-  summary["pose_source"] = sources;
-  summary["sparse_states"] = states;
-  summary["keyframes"] = slam.sparse().NumKeyFrames();
-  summary["surfels"] = slam.map().size();
-  summary["stable_surfels"] = cloud.size();
-  nlohmann::json loops = nlohmann::json::array();
-  for (const pipeline::HybridLoopRecord& l : slam.Loops()) {
-    loops.push_back({{"frame", l.frame_index},
-                     {"loop_keyframe_frame", l.loop_keyframe_frame},
-                     {"matched_frame", l.matched_frame},
-                     {"stage", l.stage},
-                     {"deformed", l.deformed},
-                     {"constraints", l.constraints},
-                     {"nodes", l.nodes},
-                     {"mean_error_before_m", l.mean_error_before_m},
-                     {"mean_error_after_m", l.mean_error_after_m},
-                     {"ms", l.ms},
-                     {"outcome", l.outcome}});
-  }
-  summary["loops"] = loops;
-  summary["median_ms"] = {{"depth", Median(t_depth)},
-                          {"sparse", Median(t_sparse)},
-                          {"dense", Median(t_dense)},
-                          {"total", Median(t_total)}};
-  summary["wall_s"] = MsSince(t_start) / 1000.0;
-  if (const auto ate = AteAgainstGroundTruth(*seq, frames, est.stamps, est.poses)) {
-    summary["ate_se3_rmse_m"] = ate->stats.rmse;
-    summary["ate_pairs"] = ate->stats.count;
-    spdlog::info("ATE (SE3) RMSE {:.4f} m over {} frames (hybrid)", ate->stats.rmse,
-                 ate->stats.count);
-  }
-  if (const auto ate =
-          AteAgainstGroundTruth(*seq, sparse_frames, sparse_traj.stamps, sparse_traj.poses)) {
-    summary["sparse_ate_se3_rmse_m"] = ate->stats.rmse;
-    spdlog::info("ATE (SE3) RMSE {:.4f} m (sparse alone)", ate->stats.rmse);
-  }
-  WriteJsonFile(out / "summary.json", summary);
-  spdlog::info("run: {} frames, {} surfels ({} stable), {} loops, median {:.1f} ms/frame -> {}",
-               est.poses.size(), slam.map().size(), cloud.size(), slam.Loops().size(),
-               Median(t_total), out.string());
-  return 0;
+  const nlohmann::json& vocab_config = config.at("vocabulary");
+  pipeline::VocabularyChoice vocab = pipeline::LoadOrTrainVocabulary(
+      vocab_config.at("file").get<std::string>(), *seq, first,
+      pipeline::CheckedEndFrame(*seq, first, frames), vocab_config.at("train_frames").get<size_t>(),
+      options.sparse.orb);
+  pipeline::HybridSystem system(*seq, config.at("baseline").get<double>(), std::move(vocab),
+                                options, {.enabled = config.at("render").get<bool>()});
+  return RunSequence(*seq, *depth_source, system, first, frames, args.out, config, stop);
 }
 
 }  // namespace
@@ -237,7 +99,7 @@ void AddRunCommand(CLI::App& app) {
       "the map");
   sub->add_option("SEQUENCE", args->sequence, "Sequence folder (KITTI, 7-Scenes, TUM RGB-D, ...)")
       ->required();
-  sub->add_option("--out", args->out, "Output folder")->required();
+  sub->add_option("--out", args->out, "Output folder (not needed with --print-config)");
   AddDepthOptions(*sub, args->depth);
   AddSparseCliOptions(*sub, args->sparse);
   sub->add_option("--depth-cutoff", args->max_depth, "Fuse and track only depth up to this (m)")
@@ -251,18 +113,20 @@ void AddRunCommand(CLI::App& app) {
                   "Deformation graph: one node per this many surfels (in time order)")
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
-  sub->add_flag("--no-loops", args->no_loops, "No sparse loop closing");
   sub->add_flag("--no-deform", args->no_deform,
                 "Sparse loops correct the trajectory but do not bend the dense map");
   sub->add_flag("--no-render", args->no_render, "Do not write the PNG renders");
+  AddConfigOptions(*sub, args->config);
   sub->footer(
       "Writes OUT/trajectory.tum and OUT/trajectory.kitti (the hybrid poses, bent with the map at "
       "each loop), OUT/sparse_trajectory.tum, OUT/map.ply (stable surfels), OUT/loops.csv (each "
-      "sparse loop as the dense side handled it), OUT/timing.csv (per stage), OUT/summary.json "
-      "and PNG renders.\n\nExample:\n"
+      "sparse loop as the dense side handled it), OUT/frames.csv (per-frame status and stage "
+      "times), OUT/trajectory_online.tum, OUT/summary.json and PNG renders. Ctrl-C stops after "
+      "the current frame and still writes every output.\n\nExample:\n"
       "  hsdslam synth --preset short --size 620x188 --out runs/short\n"
       "  hsdslam run runs/short --depth predicted --scale ground --out runs/short-hybrid");
-  sub->callback([args] { RunCommand([args] { return RunHybrid(*args); }); });
+  const auto defaults = std::make_shared<const RunArgs>(*args);
+  sub->callback([args, defaults] { RunCommand([&] { return RunHybrid(*args, *defaults); }); });
 }
 
 }  // namespace hsdslam::app

@@ -1,9 +1,6 @@
 #include "apps/hsdslam/depth_cli.h"
 
-#include <chrono>
 #include <stdexcept>
-
-#include <spdlog/spdlog.h>
 
 #include "io/error.h"
 
@@ -140,8 +137,8 @@ depth::DepthSourceOptions ResolveDepthOptions(const DepthCliOptions& o, const io
   d.scale.window = o.scale_window;
   d.scale.camera_height = height;
   d.scale.ground.fixed_normal = o.ground_normal == "level";
-  d.scale.lidar_fit = o.lidar_fit == "relative" ? depth::LidarFit::kRelative
-                                                : depth::LidarFit::kLeastSquares;
+  d.scale.lidar_fit =
+      o.lidar_fit == "relative" ? depth::LidarFit::kRelative : depth::LidarFit::kLeastSquares;
   d.scale_reference = o.scale_reference;
   if (d.scale.method == depth::ScaleMethod::kSparse && d.scale_reference.empty()) {
     d.scale_reference = seq.Has(io::Channel::kLidar) ? "lidar" : "stereo";
@@ -154,28 +151,6 @@ std::unique_ptr<depth::DepthSource> MakeDepthSourceFromCli(const DepthCliOptions
   auto source = depth::MakeDepthSource(ResolveDepthOptions(options, seq));
   source->CheckSequence(seq);
   return source;
-}
-
-std::optional<FrameWithDepth> LoadFrameWithDepth(const io::Sequence& seq,
-                                                 depth::DepthSource& source, size_t index) {
-  using Clock = std::chrono::steady_clock;
-  const auto ms = [](Clock::time_point t0) {
-    return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
-  };
-  FrameWithDepth f;
-  auto t0 = Clock::now();
-  try {
-    f.frame = seq.LoadFrame(index);
-  } catch (const io::IoError& e) {
-    spdlog::warn("frame {}: {} (skipped)", index, e.what());
-    return std::nullopt;
-  }
-  f.load_ms = ms(t0);
-  t0 = Clock::now();
-  depth::DepthMap dm = source.ComputeFrame(seq, f.frame);
-  if (dm.valid) f.depth = dm.depth;
-  f.depth_ms = ms(t0);
-  return f;
 }
 
 }  // namespace hsdslam::app

@@ -4,12 +4,10 @@
 // source for a sequence (failing before the first frame when the sequence cannot feed it).
 #pragma once
 
+#include <CLI/CLI.hpp>
 #include <memory>
-#include <optional>
 #include <string>
 #include <vector>
-
-#include <CLI/CLI.hpp>
 
 #include "depth/depth_source.h"
 #include "io/sequence.h"
@@ -54,17 +52,5 @@ depth::DepthSourceOptions ResolveDepthOptions(const DepthCliOptions& options,
 
 std::unique_ptr<depth::DepthSource> MakeDepthSourceFromCli(const DepthCliOptions& options,
                                                            const io::Sequence& seq);
-
-// One frame and its depth (empty where the source had none), as the tracking commands read them.
-struct FrameWithDepth {
-  io::Frame frame;
-  cv::Mat depth;
-  double load_ms = 0, depth_ms = 0;
-};
-
-// None when frame `index` cannot be read: one unreadable frame must not end a run, so the caller
-// counts it and goes on (the warning is logged here).
-std::optional<FrameWithDepth> LoadFrameWithDepth(const io::Sequence& seq,
-                                                 depth::DepthSource& source, size_t index);
 
 }  // namespace hsdslam::app

@@ -3,11 +3,8 @@
 #include <fmt/format.h>
 
 #include <algorithm>
-#include <chrono>
-#include <opencv2/core.hpp>
-#include <stdexcept>
 
-#include "io/error.h"
+#include "apps/hsdslam/json_file.h"
 
 namespace hsdslam::app {
 
@@ -37,62 +34,59 @@ void AddSparseCliOptions(CLI::App& sub, SparseCliOptions& o) {
                  "shrinks by this factor; 0: 10 for --depth gt, else 1)")
       ->check(CLI::NonNegativeNumber)
       ->capture_default_str();
+  sub.add_option("--depth-edge", o.depth_edge,
+                 "Drop keypoint depth where inverse depth around it is not locally planar by "
+                 "more than this fraction (silhouettes, holes; 0 keeps all)")
+      ->capture_default_str();
+  sub.add_option("--th-depth", o.th_depth,
+                 "Close/far split as a multiple of the baseline (ORB-SLAM ThDepth)")
+      ->capture_default_str();
+  sub.add_option("--baseline", o.baseline,
+                 "Baseline in metres for uR = u - b*fx/d (0: the sequence's, else 40 / fx)")
+      ->capture_default_str();
+  sub.add_flag("--free-running", o.free_running,
+               "Let tracking and local mapping race as in ORB-SLAM (a little faster, but the "
+               "output changes from run to run); by default tracking waits for local mapping");
+  sub.add_flag("--no-loops", o.no_loops,
+               "Disable loop closing (on by default: place recognition, loop correction, "
+               "essential graph and global BA)");
 }
 
-size_t CheckedEndFrame(const io::Sequence& seq, const SparseCliOptions& o) {
-  if (seq.NumFrames() == 0) throw io::IoError(seq.Root(), "the sequence has no frames");
-  if (o.first >= seq.NumFrames()) {
-    throw std::invalid_argument(
-        fmt::format("--first {} is past the last frame ({})", o.first, seq.NumFrames() - 1));
-  }
-  return o.frames == 0 ? seq.NumFrames() : std::min(seq.NumFrames(), o.first + o.frames);
-}
-
-void ApplySparseCliOptions(const SparseCliOptions& cli, const geometry::PinholeCamera& camera,
+void ApplySparseCliOptions(const SparseCliOptions& cli, const io::Sequence& seq,
                            const std::string& depth_source, sparse::SparseSlamOptions* options) {
   options->orb.num_features =
-      cli.features > 0 ? cli.features : (camera.width() > 1000 ? 2000 : 1000);
+      cli.features > 0 ? cli.features : (seq.Camera().width() > 1000 ? 2000 : 1000);
+  options->th_depth = cli.th_depth;
+  options->depth_edge_threshold = cli.depth_edge;
+  options->tracking.fps = seq.RateHz() > 0 ? seq.RateHz() : 30.0;
+  options->deterministic = !cli.free_running;
+  options->loops.enabled = !cli.no_loops;
   options->depth_weight =
       cli.depth_weight > 0 ? cli.depth_weight : DefaultDepthWeight(depth_source);
 }
 
-VocabularyChoice LoadOrTrainVocabulary(const std::string& file, const io::Sequence& seq,
-                                       size_t first, size_t end, size_t train_frames,
-                                       const sparse::OrbExtractorOptions& orb) {
-  const auto t0 = std::chrono::steady_clock::now();
-  VocabularyChoice v;
-  if (!file.empty()) {
-    v.vocabulary = std::make_shared<sparse::Vocabulary>(sparse::Vocabulary::Load(file));
-    v.origin = file;
-  } else {
-    const size_t n = std::min(train_frames, end - first);
-    std::vector<cv::Mat> grays;
-    for (size_t i = first; i < first + n; ++i) grays.push_back(seq.LoadFrame(i).gray);
-    const sparse::OrbExtractor extractor(orb);
-    v.vocabulary = std::make_shared<sparse::Vocabulary>(
-        sparse::TrainFromImages(grays, extractor, sparse::VocabularyOptions{}));
-    v.origin = fmt::format("trained on frames {}-{}", first, first + n - 1);
-  }
-  v.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-  return v;
+double ResolvedBaseline(const SparseCliOptions& cli, const io::Sequence& seq) {
+  return cli.baseline > 0 ? cli.baseline : seq.Baseline();
 }
 
-std::optional<eval::AteResult> AteAgainstGroundTruth(const io::Sequence& seq,
-                                                     const std::vector<size_t>& frames,
-                                                     const std::vector<double>& stamps,
-                                                     const std::vector<geometry::SE3>& poses) {
-  eval::AssociatedPoses pairs;
-  for (size_t k = 0; k < frames.size() && k < poses.size(); ++k) {
-    if (auto gt = seq.GroundTruth(frames[k])) {
-      pairs.gt.push_back(*gt);
-      pairs.est.push_back(poses[k]);
-      pairs.stamps.push_back(k < stamps.size() ? stamps[k] : 0.0);
-      pairs.gt_index.push_back(frames[k]);
-      pairs.est_index.push_back(k);
-    }
-  }
-  if (pairs.size() < 3) return std::nullopt;
-  return eval::ComputeAte(pairs, eval::Alignment::kSE3);
+int RunSequence(const io::Sequence& seq, depth::DepthSource& depth, pipeline::SlamSystem& system,
+                size_t first, size_t frames, const std::string& out, const nlohmann::json& config,
+                const pipeline::StopOnSignals& stop) {
+  WriteJsonFile(std::filesystem::path(out) / "config.json", config);
+  pipeline::SequenceRunnerOptions options;
+  options.out = out;
+  options.first = first;
+  options.frames = frames;
+  pipeline::SequenceRunner runner(seq, depth, options);
+  const nlohmann::json summary = runner.Run(system, stop.flag());
+  return summary.value("interrupted", false) ? 130 : 0;
+}
+
+void ReadRange(const nlohmann::json& config, const io::Sequence& seq, size_t* first,
+               size_t* frames) {
+  *first = config.at("first").get<size_t>();
+  *frames = config.at("frames").get<size_t>();
+  pipeline::CheckedEndFrame(seq, *first, *frames);
 }
 
 }  // namespace hsdslam::app

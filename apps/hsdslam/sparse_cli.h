@@ -1,20 +1,17 @@
-// Pieces shared by the commands that run the sparse tracker (`sparse`, `run`).
+// Pieces shared by the tracking commands (`sparse`, `run`, `dense`).
 #pragma once
 
 #include <CLI/CLI.hpp>
 #include <cstddef>
-#include <memory>
-#include <optional>
+#include <nlohmann/json.hpp>
 #include <string>
-#include <vector>
 
-#include "eval/trajectory_metrics.h"
+#include "depth/depth_source.h"
 #include "geometry/pinhole_camera.h"
-#include "geometry/se3.h"
 #include "io/sequence.h"
-#include "sparse/orb_extractor.h"
+#include "pipeline/sequence_runner.h"
+#include "pipeline/stop_signal.h"
 #include "sparse/sparse_slam.h"
-#include "sparse/vocabulary.h"
 
 namespace hsdslam::app {
 
@@ -26,39 +23,36 @@ struct SparseCliOptions {
   size_t vocab_frames = 20;
   int features = 0;           // 0: 1000 below 1000 px width, else 2000
   double depth_weight = 0.0;  // 0: by depth source (DefaultDepthWeight)
+  double th_depth = sparse::SparseSlamOptions{}.th_depth;
+  double depth_edge = sparse::SparseSlamOptions{}.depth_edge_threshold;
+  double baseline = 0.0;  // 0: the sequence's own, else the virtual bf
+  bool free_running = false;
+  bool no_loops = false;
 };
 
 void AddSparseCliOptions(CLI::App& sub, SparseCliOptions& options);
 
-// One past the last frame to process. Throws for a sequence without frames or --first past its
-// end.
-size_t CheckedEndFrame(const io::Sequence& seq, const SparseCliOptions& options);
-
-// Feature count and depth weight of the tracker, the options' 0s resolved for the camera and the
-// depth source.
-void ApplySparseCliOptions(const SparseCliOptions& cli, const geometry::PinholeCamera& camera,
+// The tracker's options from the flags, their 0s (features, depth weight) resolved for the
+// sequence's camera and the depth source.
+void ApplySparseCliOptions(const SparseCliOptions& cli, const io::Sequence& seq,
                            const std::string& depth_source, sparse::SparseSlamOptions* options);
+
+// The stereo baseline the tracker gets: --baseline, else the sequence's (0: virtual).
+double ResolvedBaseline(const SparseCliOptions& cli, const io::Sequence& seq);
 
 // Trust in depth for the sparse BA by depth source (SparseSlamOptions::depth_weight).
 double DefaultDepthWeight(const std::string& depth_source);
 
-struct VocabularyChoice {
-  std::shared_ptr<const sparse::Vocabulary> vocabulary;
-  std::string origin;  // the file, or which frames it was trained on
-  double ms = 0;
-};
+// Runs frames [first, first + frames) (frames 0: to the end) of `seq` through `system` into `out`
+// (the SequenceRunner), stopping cleanly on `stop`. Returns the exit status: 0, or 130 when
+// interrupted.
+// `config` (the effective configuration) is written to OUT/config.json first.
+int RunSequence(const io::Sequence& seq, depth::DepthSource& depth, pipeline::SlamSystem& system,
+                size_t first, size_t frames, const std::string& out, const nlohmann::json& config,
+                const pipeline::StopOnSignals& stop);
 
-// The user's file when given, else a vocabulary trained on the first `train_frames` frames from
-// `first` (at most up to `end`).
-VocabularyChoice LoadOrTrainVocabulary(const std::string& file, const io::Sequence& seq,
-                                       size_t first, size_t end, size_t train_frames,
-                                       const sparse::OrbExtractorOptions& orb);
-
-// SE3 ATE of poses of the given frames against the sequence's ground truth; none with fewer than
-// 3 frames that have one.
-std::optional<eval::AteResult> AteAgainstGroundTruth(const io::Sequence& seq,
-                                                     const std::vector<size_t>& frames,
-                                                     const std::vector<double>& stamps,
-                                                     const std::vector<geometry::SE3>& poses);
+// The frame range of a configuration ("first", "frames"), checked against the sequence.
+void ReadRange(const nlohmann::json& config, const io::Sequence& seq, size_t* first,
+               size_t* frames);
 
 }  // namespace hsdslam::app

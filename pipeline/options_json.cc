@@ -1,0 +1,140 @@
+#include "pipeline/options_json.h"
+
+#include <stdexcept>
+
+// One line per options struct: its fields, in declaration order. A field added to a struct must be
+// added here too (options_json_test checks that the defaults survive a round trip).
+namespace hsdslam::sparse {
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(OrbExtractorOptions, num_features, scale_factor, num_levels,
+                                   ini_th_fast, min_th_fast, parallel_levels)
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(TrackingOptions, fps, init_min_keypoints, init_min_depth_points,
+                                   lost_timeout_s, bow_levels_up, motion_model_radius,
+                                   local_map_radius, max_local_keyframes)
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(LocalMappingOptions, synchronous, triangulation_neighbours,
+                                   fuse_neighbours, ba_iterations, local_ba, keyframe_culling,
+                                   redundancy_ratio, redundancy_observers)
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(LoopClosingOptions, enabled, min_map_keyframes, num_candidates,
+                                   min_keyframe_gap, min_bow_matches, ransac_iterations,
+                                   ransac_min_inliers, min_projection_matches,
+                                   min_optimised_inliers, min_final_matches, min_verify_matches,
+                                   min_coincidences, max_drift_fraction, max_drift_slack_m,
+                                   max_drift_deg_per_m, max_drift_slack_deg, global_ba_iterations,
+                                   global_ba, deterministic, seed)
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(SparseSlamOptions, orb, tracking, mapping, loops,
+                                   global_ba_merge_frames, th_depth, virtual_bf,
+                                   depth_edge_threshold, depth_weight, deterministic)
+}  // namespace hsdslam::sparse
+
+namespace hsdslam::dense {
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(SurfelMapOptions, block_size_m, c_stable, time_window)
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(PreprocessOptions, min_depth, max_depth, bilateral_radius,
+                                   bilateral_sigma_space_px, bilateral_sigma_range_m)
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(FusionOptions, association_dist_m, association_dist_rel,
+                                   association_angle_rad, confidence_sigma, radial_normaliser_px,
+                                   new_surfel_stride, unstable_timeout, free_space_margin_m,
+                                   free_space_margin_rel, redundant_dist_factor,
+                                   redundant_angle_rad)
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(TrackerOptions, iterations, convergence_eps, icp_max_dist_m,
+                                   icp_max_dist_rel, icp_max_angle_deg, icp_huber_m, w_rgb,
+                                   rgb_huber, rgb_max_depth_diff_m, rotation_prealign,
+                                   filtered_live_vertices, min_inlier_fraction, max_icp_rms_m,
+                                   max_cov_diag, max_translation_jump_m, max_rotation_jump_deg)
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(DenseSlamOptions, map, preprocess, fusion, tracker,
+                                   prediction_max_depth, stable_tracking_coverage,
+                                   constant_velocity_prior, retry_from_previous_pose,
+                                   bootstrap_forward_step_m, bootstrap_forward_steps,
+                                   max_frames_extrapolated, skip_repeated_depth,
+                                   fuse_at_caller_pose)
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(DeformationGraphOptions, k, node_every_n_surfels, max_nodes,
+                                   candidate_window, w_rot, w_reg, w_con, max_iterations,
+                                   num_threads, min_mean_error_before, max_mean_error_after,
+                                   max_relative_error_after, max_total_cost_after)
+}  // namespace hsdslam::dense
+
+namespace hsdslam::depth {
+NLOHMANN_JSON_SERIALIZE_ENUM(ResizePolicy, {{ResizePolicy::kStretch, "stretch"},
+                                            {ResizePolicy::kCenterCrop, "center-crop"},
+                                            {ResizePolicy::kBottomCrop, "bottom-crop"}})
+NLOHMANN_JSON_SERIALIZE_ENUM(OutputKind, {{OutputKind::kDepth, "depth"},
+                                          {OutputKind::kInverseDepth, "inverse-depth"},
+                                          {OutputKind::kDisparity, "disparity"}})
+NLOHMANN_JSON_SERIALIZE_ENUM(ChannelOrder,
+                             {{ChannelOrder::kRGB, "rgb"}, {ChannelOrder::kBGR, "bgr"}})
+NLOHMANN_JSON_SERIALIZE_ENUM(ScaleMethod, {{ScaleMethod::kNone, "none"},
+                                           {ScaleMethod::kLidar, "lidar"},
+                                           {ScaleMethod::kGround, "ground"},
+                                           {ScaleMethod::kSparse, "sparse"}})
+NLOHMANN_JSON_SERIALIZE_ENUM(LidarFit,
+                             {{LidarFit::kLeastSquares, "ls"}, {LidarFit::kRelative, "relative"}})
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(OnnxDepthOptions, model, input_height, input_width,
+                                   size_multiple, resize, channels, pixel_scale, mean, stddev,
+                                   output, baseline, output_index, min_depth, max_depth, backend,
+                                   target)
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(StereoOptions, num_disparities, block_size, uniqueness_ratio,
+                                   speckle_window, speckle_range, pre_filter_cap, lr_max_diff,
+                                   min_disparity_px, max_depth)
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(GroundPlaneOptions, band_top, band_bottom, band_left, band_right,
+                                   stride, iterations, inlier_ratio, max_normal_angle_deg,
+                                   min_inlier_fraction, fixed_normal, seed)
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(ScaleRecoveryOptions, method, window, camera_height, max_depth,
+                                   lidar_fit, ground)
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(DepthSourceOptions, source, network, stereo, depth_dir,
+                                   png_scale, scale, scale_reference)
+}  // namespace hsdslam::depth
+
+namespace hsdslam::pipeline {
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(HybridSlamOptions, sparse, dense, deformation, deform_on_loops,
+                                   constraint_grid_cols, constraint_grid_rows)
+}  // namespace hsdslam::pipeline
+namespace hsdslam::pipeline {
+
+void MergeKnownKeys(const nlohmann::json& patch, const std::string& where, nlohmann::json* target) {
+  if (!patch.is_object()) throw std::invalid_argument(where + ": expected a JSON object");
+  for (const auto& [key, value] : patch.items()) {
+    const std::string name = where + "." + key;
+    if (!target->contains(key)) throw std::invalid_argument("unknown option " + name);
+    nlohmann::json& slot = (*target)[key];
+    if (slot.is_object()) {
+      MergeKnownKeys(value, name, &slot);
+    } else if (value.is_null() || value.is_object()) {
+      throw std::invalid_argument(name + ": expected a value like " + slot.dump());
+    } else {
+      slot = value;
+    }
+  }
+}
+
+namespace {
+
+template <typename T>
+void Merge(const nlohmann::json& j, const std::string& where, T* o) {
+  nlohmann::json current = *o;
+  MergeKnownKeys(j, where, &current);
+  try {
+    *o = current.get<T>();
+  } catch (const nlohmann::json::exception& e) {
+    throw std::invalid_argument(where + ": " + e.what());
+  }
+}
+
+}  // namespace
+
+nlohmann::json ToJson(const sparse::SparseSlamOptions& o) { return o; }
+nlohmann::json ToJson(const dense::DenseSlamOptions& o) { return o; }
+nlohmann::json ToJson(const HybridSlamOptions& o) { return o; }
+nlohmann::json ToJson(const depth::DepthSourceOptions& o) { return o; }
+
+void MergeJson(const nlohmann::json& j, const std::string& where, sparse::SparseSlamOptions* o) {
+  Merge(j, where, o);
+}
+void MergeJson(const nlohmann::json& j, const std::string& where, dense::DenseSlamOptions* o) {
+  Merge(j, where, o);
+}
+void MergeJson(const nlohmann::json& j, const std::string& where, HybridSlamOptions* o) {
+  Merge(j, where, o);
+}
+void MergeJson(const nlohmann::json& j, const std::string& where, depth::DepthSourceOptions* o) {
+  Merge(j, where, o);
+}
+
+}  // namespace hsdslam::pipeline

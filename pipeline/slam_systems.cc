@@ -1,0 +1,426 @@
+#include "pipeline/slam_systems.h"
+
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+#include <chrono>
+#include <fstream>
+
+#include "dense/render.h"
+#include "dense/surfel_export.h"
+#include "io/error.h"
+#include "io/ply.h"
+#include "io/timing.h"
+#include "io/trajectory.h"
+
+namespace hsdslam::pipeline {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+// A frames.csv / loops.csv field: commas would split it.
+std::string CsvField(std::string s) {
+  std::replace(s.begin(), s.end(), ',', ';');
+  return s.empty() ? "-" : s;
+}
+
+std::string Ms(double ms) { return fmt::format("{:.3f}", ms); }
+
+nlohmann::json VocabularyJson(const VocabularyChoice& v) {
+  return {{"origin", v.origin}, {"words", v.vocabulary->NumWords()}, {"build_ms", v.ms}};
+}
+
+// Stable surfels from the last pose, and from above (up = the first camera's -y).
+void WriteRenders(const dense::SurfelMap& map, const geometry::PinholeCamera& camera,
+                  const geometry::SE3& T_first, const geometry::SE3& T_last, const fs::path& out) {
+  dense::WritePng(out / "render_final.png", dense::RenderView(map, camera, T_last, {}));
+  const Eigen::Vector3d up = T_first.RotationMatrix() * Eigen::Vector3d(0, -1, 0);
+  const dense::BirdseyeView top = dense::RenderBirdseye(map, up, {});
+  if (top.image.empty()) {
+    spdlog::warn("no stable surfels, no bird's-eye render");
+  } else {
+    dense::WritePng(out / "render_birdseye.png", top.image);
+  }
+}
+
+void WriteSparseLoops(const std::vector<sparse::LoopRecord>& loops, const fs::path& file) {
+  std::ofstream f(file);
+  if (!f) throw io::IoError(file, "cannot write");
+  f << "frame,keyframe,matched_keyframe,correction_m,correction_deg,matched_frame,matches,"
+       "detect_ms,correct_ms,global_ba_ms,global_ba_merged\n";
+  for (const auto& l : loops) {
+    f << fmt::format("{},{},{},{:.4f},{:.3f},{},{},{:.2f},{:.2f},{:.2f},{}\n", l.frame_index,
+                     l.keyframe_id, l.matched_keyframe_id, l.correction_m, l.correction_deg,
+                     l.matched_frame_index, l.matches, l.detect_ms, l.correct_ms, l.global_ba_ms,
+                     l.global_ba_merged ? 1 : 0);
+    spdlog::info("loop: frame {} (keyframe {}) -> keyframe {} (frame {}): {:.3f} m, {:.2f} deg",
+                 l.frame_index, l.keyframe_id, l.matched_keyframe_id, l.matched_frame_index,
+                 l.correction_m, l.correction_deg);
+  }
+  if (!f) throw io::IoError(file, "write failed");
+}
+
+nlohmann::json SparseLoopJson(const sparse::SparseSlam& slam, bool enabled) {
+  nlohmann::json list = nlohmann::json::array();
+  for (const auto& l : slam.Loops()) {
+    list.push_back({{"frame", l.frame_index},
+                    {"keyframe", l.keyframe_id},
+                    {"matched_keyframe", l.matched_keyframe_id},
+                    {"matched_frame", l.matched_frame_index},
+                    {"correction_m", l.correction_m},
+                    {"correction_deg", l.correction_deg},
+                    {"matches", l.matches},
+                    {"detect_ms", l.detect_ms},
+                    {"correct_ms", l.correct_ms},
+                    {"global_ba_ms", l.global_ba_ms},
+                    {"global_ba_merged", l.global_ba_merged}});
+  }
+  const sparse::LoopClosingStats s = slam.LoopStats();
+  return {
+      {"enabled", enabled},
+      {"loops", s.loops},
+      {"keyframes_queried", s.keyframes_queried},
+      {"candidates_verified", s.candidates_verified},
+      {"candidates_rejected", s.candidates_rejected},
+      {"rejected_implausible", s.rejected_implausible},
+      {"detect_ms_mean", s.keyframes_queried > 0 ? s.detect_ms_total / s.keyframes_queried : 0.0},
+      {"global_ba_runs", s.global_ba_runs},
+      {"global_ba_merged", s.global_ba_merged},
+      {"global_ba_aborted", s.global_ba_aborted},
+      {"accepted", list}};
+}
+
+nlohmann::json MappingJson(const sparse::LocalMappingStats& ms) {
+  return {{"keyframes_processed", ms.keyframes_processed},
+          {"points_triangulated", ms.points_triangulated},
+          {"points_culled", ms.points_culled},
+          {"points_fused", ms.points_fused},
+          {"keyframes_culled", ms.keyframes_culled},
+          {"local_ba_runs", ms.local_ba_runs},
+          {"local_ba_aborted", ms.local_ba_aborted}};
+}
+
+std::vector<FinalPose> SparseFinal(const sparse::SparseSlam& slam) {
+  std::vector<FinalPose> out;
+  for (const sparse::TrajectoryEntry& e : slam.Trajectory()) {
+    out.push_back({e.index, e.timestamp, e.T_world_cam, !e.tracked});
+  }
+  return out;
+}
+
+}  // namespace
+
+VocabularyChoice LoadOrTrainVocabulary(const std::string& file, const io::Sequence& seq,
+                                       size_t first, size_t end, size_t train_frames,
+                                       const sparse::OrbExtractorOptions& orb) {
+  const auto t0 = std::chrono::steady_clock::now();
+  VocabularyChoice v;
+  if (!file.empty()) {
+    v.vocabulary = std::make_shared<sparse::Vocabulary>(sparse::Vocabulary::Load(file));
+    v.origin = file;
+  } else {
+    const size_t n = std::min(train_frames, end - first);
+    std::vector<cv::Mat> grays;
+    for (size_t i = first; i < first + n; ++i) {
+      try {
+        grays.push_back(seq.LoadFrame(i).gray);
+      } catch (const std::exception& e) {  // the runner reports the frame; training goes on
+        spdlog::warn("vocabulary: frame {} unreadable: {}", i, e.what());
+      }
+    }
+    if (grays.empty()) throw io::IoError(seq.Root(), "no readable frame to train a vocabulary on");
+    const sparse::OrbExtractor extractor(orb);
+    v.vocabulary = std::make_shared<sparse::Vocabulary>(
+        sparse::TrainFromImages(grays, extractor, sparse::VocabularyOptions{}));
+    v.origin = fmt::format("trained on frames {}-{}", first, first + n - 1);
+  }
+  v.ms = io::MsSince(t0);
+  spdlog::info("vocabulary: {} words ({}), {:.0f} ms", v.vocabulary->NumWords(), v.origin, v.ms);
+  return v;
+}
+
+FrameStatus SparseFrameStatus(const sparse::FrameResult& r) {
+  if (r.state != sparse::TrackingState::kOk) return FrameStatus::kLost;
+  return r.method == "relocalisation" ? FrameStatus::kRelocalised : FrameStatus::kTracked;
+}
+
+// ---- sparse ----
+
+SparseSystem::SparseSystem(const geometry::PinholeCamera& camera, double baseline,
+                           VocabularyChoice vocabulary, const sparse::SparseSlamOptions& options)
+    : options_(options),
+      vocabulary_(std::move(vocabulary)),
+      slam_(camera, baseline, vocabulary_.vocabulary, options) {}
+
+std::vector<std::string> SparseSystem::Columns() const {
+  return {"state",      "method",   "inliers",      "features",    "keyframe",
+          "extract_ms", "track_ms", "local_map_ms", "keyframe_ms", "mapping_ms"};
+}
+
+FrameReport SparseSystem::Process(const io::Frame& frame, const cv::Mat& depth) {
+  const sparse::FrameResult r = slam_.ProcessFrame(frame.gray, depth, frame.index, frame.timestamp);
+  track_total_ms_ += r.total_ms;
+  ++tracked_frames_;
+  const std::string state = sparse::TrackingStateName(r.state);
+  ++states_[state];
+  FrameReport rep;
+  rep.status = SparseFrameStatus(r);
+  rep.T_world_cam = r.T_world_cam;
+  rep.process_ms = r.total_ms;
+  rep.warnings = r.warnings;
+  rep.columns = {state,
+                 CsvField(r.method),
+                 std::to_string(r.inliers),
+                 std::to_string(r.num_features),
+                 r.keyframe ? "1" : "0",
+                 Ms(r.extract_ms),
+                 Ms(r.track_ms),
+                 Ms(r.local_map_ms),
+                 Ms(r.keyframe_ms),
+                 Ms(r.mapping_ms)};
+  return rep;
+}
+
+std::vector<FinalPose> SparseSystem::FinalTrajectory() const { return SparseFinal(slam_); }
+
+void SparseSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) const {
+  io::Trajectory kfs;
+  for (const auto& k : slam_.KeyFramePoses()) {
+    kfs.stamps.push_back(k.timestamp);
+    kfs.poses.push_back(k.T_world_cam);
+  }
+  io::WriteTumTrajectory(out / "keyframes.tum", kfs);
+  io::PointCloud cloud;
+  for (const auto& p : slam_.MapPointPositions()) cloud.points.push_back(p.cast<float>());
+  io::WritePly(out / "map_points.ply", cloud);
+  WriteSparseLoops(slam_.Loops(), out / "loops.csv");
+
+  nlohmann::json& s = *summary;
+  s["system"] = "sparse";
+  s["deterministic"] = options_.deterministic;
+  s["features"] = options_.orb.num_features;
+  s["depth_weight"] = options_.depth_weight;
+  s["vocabulary"] = VocabularyJson(vocabulary_);
+  s["states"] = states_;
+  s["keyframes"] = slam_.NumKeyFrames();
+  s["map_points"] = slam_.NumMapPoints();
+  s["local_mapping"] = MappingJson(slam_.MappingStats());
+  s["loop_closing"] = SparseLoopJson(slam_, options_.loops.enabled);
+  s["tracking_fps"] = track_total_ms_ > 0 ? 1000.0 * tracked_frames_ / track_total_ms_ : 0.0;
+  spdlog::info("sparse: {} keyframes, {} map points, {:.1f} frames/s", slam_.NumKeyFrames(),
+               slam_.NumMapPoints(), s["tracking_fps"].get<double>());
+}
+
+// ---- dense ----
+
+DenseSystem::DenseSystem(const geometry::PinholeCamera& camera,
+                         const dense::DenseSlamOptions& options, RenderOutputs render)
+    : slam_(camera, options), render_(render) {}
+
+std::vector<std::string> DenseSystem::Columns() const {
+  return {
+      "name",         "tracked", "fused",           "preprocess_ms", "tracking_ms", "prediction_ms",
+      "fusion_ms",    "surfels", "surfels_in_view", "icp_inliers",   "icp_rms_m",   "rgb_inliers",
+      "max_cov_diag", "init",    "failure"};
+}
+
+FrameReport DenseSystem::Process(const io::Frame& frame, const cv::Mat& depth) {
+  const cv::Mat& image = frame.color.empty() ? frame.gray : frame.color;
+  const dense::DenseFrameResult r = slam_.Process(image, depth);
+  ++frames_;
+  tracked_ += r.tracked ? 1 : 0;
+  if (r.tracked && !r.init.empty()) ++inits_[r.init];
+  repeated_ += r.repeated_depth ? 1 : 0;
+  FrameReport rep;
+  // A repeated sensor frame is neither tracked nor fused: its pose is the prediction.
+  rep.status = r.repeated_depth ? FrameStatus::kSkipped
+               : r.tracked      ? FrameStatus::kTracked
+                                : FrameStatus::kLost;
+  rep.T_world_cam = r.T_world_cam;
+  rep.process_ms = r.ms_preprocess + r.ms_tracking + r.ms_prediction + r.ms_fusion;
+  poses_.push_back({frame.index, frame.timestamp, r.T_world_cam, !r.tracked});
+  t_track_.push_back(r.ms_tracking);
+  t_fuse_.push_back(r.ms_fusion);
+  t_pred_.push_back(r.ms_prediction);
+  t_total_.push_back(rep.process_ms);
+  const dense::TrackingResult& t = r.tracking;
+  rep.columns = {CsvField(frame.name),
+                 r.tracked ? "1" : "0",
+                 r.fused ? "1" : "0",
+                 Ms(r.ms_preprocess),
+                 Ms(r.ms_tracking),
+                 Ms(r.ms_prediction),
+                 Ms(r.ms_fusion),
+                 std::to_string(r.surfels),
+                 std::to_string(r.surfels_in_view),
+                 std::to_string(t.icp_inliers),
+                 fmt::format("{:.5f}", t.icp_rms),
+                 std::to_string(t.rgb_inliers),
+                 fmt::format("{:.3g}", t.max_cov_diag),
+                 CsvField(r.init),
+                 CsvField(r.failure)};
+  if (!r.tracked) spdlog::debug("frame {}: tracking failed: {}", frame.index, r.failure);
+  return rep;
+}
+
+void DenseSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) const {
+  const io::PointCloud cloud = dense::StableSurfelCloud(slam_.map());
+  io::WritePly(out / "map.ply", cloud);
+  if (render_.enabled && !poses_.empty()) {
+    WriteRenders(slam_.map(), slam_.camera(), poses_.front().T_world_cam, poses_.back().T_world_cam,
+                 out);
+  }
+  nlohmann::json& s = *summary;
+  s["system"] = "dense";
+  s["tracked"] = tracked_;
+  s["failed"] = frames_ - tracked_ - repeated_;  // repeated depth frames are not failures
+  s["surfels"] = slam_.map().size();
+  s["stable_surfels"] = cloud.size();
+  s["tracked_from"] = inits_;
+  s["repeated_depth_frames"] = repeated_;
+  const double med = io::Median(t_total_);
+  s["median_ms"] = {{"tracking", io::Median(t_track_)},
+                    {"prediction", io::Median(t_pred_)},
+                    {"fusion", io::Median(t_fuse_)},
+                    {"total", med}};
+  s["median_fps"] = med > 0 ? 1000.0 / med : 0.0;
+  spdlog::info("dense: {} frames, {} tracked, {} surfels ({} stable), median {:.1f} ms/frame",
+               frames_, tracked_, slam_.map().size(), cloud.size(), med);
+}
+
+// ---- hybrid ----
+
+HybridSystem::HybridSystem(const io::Sequence& seq, double baseline, VocabularyChoice vocabulary,
+                           const HybridSlamOptions& options, RenderOutputs render)
+    : seq_(seq),
+      vocabulary_(std::move(vocabulary)),
+      slam_(seq.Camera(), baseline, vocabulary_.vocabulary, options),
+      render_(render) {}
+
+std::vector<std::string> HybridSystem::Columns() const {
+  return {"sparse_state",
+          "pose_source",
+          "dense_tracked",
+          "fused",
+          "keyframe",
+          "loops",
+          "sparse_ms",
+          "dense_ms",
+          "dense_tracking_ms",
+          "dense_prediction_ms",
+          "dense_fusion_ms",
+          "loop_ms",
+          "surfels"};
+}
+
+FrameReport HybridSystem::Process(const io::Frame& frame, const cv::Mat& depth) {
+  const cv::Mat& image = frame.color.empty() ? frame.gray : frame.color;
+  const HybridFrameResult r = slam_.Process(image, frame.gray, depth, frame.index, frame.timestamp);
+  const dense::DenseFrameResult& d = r.dense;
+  FrameReport rep;
+  rep.status = SparseFrameStatus(r.sparse);
+  if (rep.status == FrameStatus::kLost && d.tracked) rep.status = FrameStatus::kDenseOnly;
+  status_[frame.index] = rep.status;
+  ++sources_[r.pose_source];
+  const std::string state = sparse::TrackingStateName(r.sparse.state);
+  ++states_[state];
+  rep.T_world_cam = r.T_world_cam;
+  rep.process_ms = r.ms_sparse + r.ms_loop + r.ms_dense;
+  rep.warnings = r.sparse.warnings;
+  t_sparse_.push_back(r.ms_sparse);
+  t_dense_.push_back(r.ms_dense);
+  t_total_.push_back(rep.process_ms);
+  rep.columns = {state,
+                 CsvField(r.pose_source),
+                 d.tracked ? "1" : "0",
+                 d.fused ? "1" : "0",
+                 r.sparse.keyframe ? "1" : "0",
+                 std::to_string(r.loops_applied),
+                 Ms(r.ms_sparse),
+                 Ms(r.ms_dense),
+                 Ms(d.ms_tracking),
+                 Ms(d.ms_prediction),
+                 Ms(d.ms_fusion),
+                 Ms(r.ms_loop),
+                 std::to_string(d.surfels)};
+  return rep;
+}
+
+// Poses after every deformation (Results() holds them bent with the map).
+std::vector<FinalPose> HybridSystem::FinalTrajectory() const {
+  std::vector<FinalPose> out;
+  for (const HybridFrameResult& r : slam_.Results()) {
+    const auto it = status_.find(r.index);
+    const bool lost = it != status_.end() && it->second == FrameStatus::kLost;
+    out.push_back({r.index, r.timestamp, r.T_world_cam, lost});
+  }
+  return out;
+}
+
+void HybridSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) const {
+  const std::vector<FinalPose> sparse_poses = SparseFinal(slam_.sparse());
+  io::Trajectory sparse_traj;
+  for (const FinalPose& p : sparse_poses) {
+    if (p.lost) continue;
+    sparse_traj.stamps.push_back(p.timestamp);
+    sparse_traj.poses.push_back(p.T_world_cam);
+  }
+  io::WriteTumTrajectory(out / "sparse_trajectory.tum", sparse_traj);
+  const io::PointCloud cloud = dense::StableSurfelCloud(slam_.map());
+  io::WritePly(out / "map.ply", cloud);
+  const std::vector<HybridFrameResult>& results = slam_.Results();
+  if (render_.enabled && !results.empty()) {
+    WriteRenders(slam_.map(), seq_.Camera(), results.front().T_world_cam,
+                 results.back().T_world_cam, out);
+  }
+  std::ofstream f(out / "loops.csv");
+  if (!f) throw io::IoError(out / "loops.csv", "cannot write");
+  f << "frame,loop_keyframe_frame,matched_frame,stage,deformed,constraints,nodes,"
+       "mean_error_before_m,mean_error_after_m,ms,outcome\n";
+  nlohmann::json loops = nlohmann::json::array();
+  for (const HybridLoopRecord& l : slam_.Loops()) {
+    f << fmt::format("{},{},{},{},{},{},{},{:.4f},{:.4f},{:.1f},{}\n", l.frame_index,
+                     l.loop_keyframe_frame, l.matched_frame, l.stage, l.deformed ? 1 : 0,
+                     l.constraints, l.nodes, l.mean_error_before_m, l.mean_error_after_m, l.ms,
+                     CsvField(l.outcome));
+    spdlog::info("loop ({}) at frame {}: keyframe of frame {} -> frame {}: {}", l.stage,
+                 l.frame_index, l.loop_keyframe_frame, l.matched_frame, l.outcome);
+    loops.push_back({{"frame", l.frame_index},
+                     {"loop_keyframe_frame", l.loop_keyframe_frame},
+                     {"matched_frame", l.matched_frame},
+                     {"stage", l.stage},
+                     {"deformed", l.deformed},
+                     {"constraints", l.constraints},
+                     {"nodes", l.nodes},
+                     {"mean_error_before_m", l.mean_error_before_m},
+                     {"mean_error_after_m", l.mean_error_after_m},
+                     {"ms", l.ms},
+                     {"outcome", l.outcome}});
+  }
+  if (!f) throw io::IoError(out / "loops.csv", "write failed");
+
+  nlohmann::json& s = *summary;
+  s["system"] = "hybrid";
+  s["depth_weight"] = slam_.options().sparse.depth_weight;
+  s["vocabulary"] = VocabularyJson(vocabulary_);
+  s["pose_source"] = sources_;
+  s["sparse_states"] = states_;
+  s["keyframes"] = slam_.sparse().NumKeyFrames();
+  s["surfels"] = slam_.map().size();
+  s["stable_surfels"] = cloud.size();
+  s["loops"] = loops;
+  s["median_ms"] = {{"sparse", io::Median(t_sparse_)},
+                    {"dense", io::Median(t_dense_)},
+                    {"total", io::Median(t_total_)}};
+  const nlohmann::json ev = EvaluateAgainstGroundTruth(seq_, sparse_poses);
+  if (ev.contains("ate_se3_rmse_m")) {
+    s["sparse_ate_se3_rmse_m"] = ev["ate_se3_rmse_m"];
+    spdlog::info("ATE (SE3) RMSE {:.4f} m (sparse alone)", ev["ate_se3_rmse_m"].get<double>());
+  }
+  spdlog::info("run: {} surfels ({} stable), {} loops", slam_.map().size(), cloud.size(),
+               slam_.Loops().size());
+}
+
+}  // namespace hsdslam::pipeline

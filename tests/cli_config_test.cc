@@ -1,0 +1,95 @@
+// `--config` / `--print-config` of the tracking commands, end to end: the printed configuration
+// run again gives byte-identical outputs, flags override the file, typos are errors.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <string>
+
+#include "tests/cli.h"
+#include "tests/testing.h"
+
+namespace hsdslam {
+namespace {
+
+namespace fs = std::filesystem;
+using testing::Quote;
+using testing::ReadJson;
+using testing::RunHsdslam;
+
+std::string Slurp(const fs::path& file) {
+  std::ifstream in(file, std::ios::binary);
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+class CliConfig : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = testing::TempDir("config");
+    const testing::CliResult r = RunHsdslam(
+        "synth --preset short --frames 20 --size 320x96 --no-lidar --out " + Quote(dir_ / "seq"));
+    ASSERT_EQ(r.code, 0) << r.output;
+  }
+  // `hsdslam CMD SEQ ARGS`, its output in `out` when given.
+  testing::CliResult Run(const std::string& cmd, const std::string& args) {
+    return RunHsdslam(cmd + " " + Quote(dir_ / "seq") + " " + args);
+  }
+  fs::path dir_;
+};
+
+TEST_F(CliConfig, PrintedConfigRunsAgainWithByteIdenticalOutputs) {
+  for (const std::string cmd : {"sparse", "dense"}) {
+    const fs::path c = dir_ / (cmd + ".json");
+    testing::CliResult r = Run(cmd, "--depth gt --frames 15 --print-config > " + Quote(c));
+    ASSERT_EQ(r.code, 0) << Slurp(c);
+    const nlohmann::json config = ReadJson(c);  // parses: nothing else went to stdout
+    EXPECT_EQ(config["command"], cmd);
+    EXPECT_EQ(config["frames"], 15);
+    EXPECT_EQ(config["depth"]["source"], "gt");
+    r = Run(cmd, "--depth gt --frames 15 --out " + Quote(dir_ / (cmd + "_flags")));
+    ASSERT_EQ(r.code, 0) << r.output;
+    r = Run(cmd, "--config " + Quote(c) + " --out " + Quote(dir_ / (cmd + "_file")));
+    ASSERT_EQ(r.code, 0) << r.output;
+    for (const char* f : {"trajectory.tum", "trajectory.kitti", "config.json"}) {
+      EXPECT_EQ(Slurp(dir_ / (cmd + "_flags") / f), Slurp(dir_ / (cmd + "_file") / f))
+          << cmd << " " << f;
+    }
+    EXPECT_EQ(Slurp(dir_ / (cmd + "_file") / "config.json"), Slurp(c));
+  }
+}
+
+TEST_F(CliConfig, FlagsOverrideTheFileAndTheFileOverridesDefaults) {
+  const fs::path c = dir_ / "partial.json";
+  std::ofstream(c) << R"({"frames": 12, "sparse": {"orb": {"num_features": 700}, "th_depth": 30}})";
+  const fs::path printed = dir_ / "printed.json";
+  const testing::CliResult r =
+      Run("sparse",
+          "--depth gt --config " + Quote(c) + " --th-depth 35 --print-config > " + Quote(printed));
+  ASSERT_EQ(r.code, 0) << Slurp(printed);
+  const nlohmann::json p = ReadJson(printed);
+  EXPECT_EQ(p["frames"], 12);                          // from the file
+  EXPECT_EQ(p["sparse"]["orb"]["num_features"], 700);  // from the file
+  EXPECT_EQ(p["sparse"]["th_depth"], 35.0);            // the flag wins
+  EXPECT_EQ(p["sparse"]["depth_weight"], 10.0);        // --depth gt's resolved default
+}
+
+TEST_F(CliConfig, UnknownKeysAndOtherCommandsConfigsAreErrors) {
+  const fs::path typo = dir_ / "typo.json";
+  std::ofstream(typo) << R"({"sparse": {"orb": {"num_featurs": 700}}})";
+  testing::CliResult r = Run("sparse", "--config " + Quote(typo) + " --out " + Quote(dir_ / "o"));
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("config.sparse.orb.num_featurs"), std::string::npos) << r.output;
+  const fs::path dense = dir_ / "dense.json";
+  r = Run("dense", "--depth gt --print-config > " + Quote(dense));
+  ASSERT_EQ(r.code, 0);
+  r = Run("sparse", "--config " + Quote(dense) + " --out " + Quote(dir_ / "o"));
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("error:"), std::string::npos) << r.output;
+}
+
+}  // namespace
+}  // namespace hsdslam
