@@ -56,6 +56,26 @@ TEST(CliRun, WritesTheTrajectoryMapAndSummaryOfARenderedDrive) {
   EXPECT_GT(s["pose_source"].value("dense", 0), frames / 2);
 }
 
+// TUM freiburg1 has lens distortion: `run` and `dense` undistort colour and depth for the dense
+// side (before, DenseSlam refused the camera).
+TEST(CliRun, UndistortsTumFreiburg1ForTheDenseSide) {
+  const auto seq = testing::SharedData("tum-rgbd/rgbd_dataset_freiburg1_xyz_first37");
+  HSDSLAM_REQUIRE_DATA(seq);
+  const auto dir = testing::TempDir("tum");
+  for (const char* cmd : {"run", "dense"}) {
+    const auto out = dir / cmd;
+    const testing::CliResult r = RunHsdslam(std::string(cmd) + " " + Quote(seq) +
+                                            " --depth sensor --frames 20 --no-render --out " +
+                                            Quote(out));
+    ASSERT_EQ(r.code, 0) << r.output;
+    const nlohmann::json s = ReadJson(out / "summary.json");
+    EXPECT_EQ(s["frames_processed"].get<int>(), 20) << cmd;
+    ASSERT_TRUE(s.contains("ate_se3_rmse_m")) << s.dump();
+    EXPECT_LT(s["ate_se3_rmse_m"].get<double>(), 0.03) << cmd;  // a handheld desk, centimetres
+    EXPECT_GT(s["stable_surfels"].get<int>(), 1000) << cmd;
+  }
+}
+
 TEST(CliRun, BadInputIsOneErrorLineAndNonZeroExit) {
   const auto dir = testing::TempDir("bad");
   testing::CliResult r =
