@@ -64,7 +64,8 @@ gtest_discover_tests(cli_faults_tests DISCOVERY_TIMEOUT 60
 add_executable(cli_config_tests cli_config_test.cc)
 target_link_libraries(cli_config_tests PRIVATE hsdslam_testing GTest::gtest_main
   nlohmann_json::nlohmann_json hsdslam_options)
-target_compile_definitions(cli_config_tests PRIVATE HSDSLAM_BINARY="$<TARGET_FILE:hsdslam>")
+target_compile_definitions(cli_config_tests PRIVATE HSDSLAM_BINARY="$<TARGET_FILE:hsdslam>"
+  HSDSLAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 add_dependencies(cli_config_tests hsdslam)
 gtest_discover_tests(cli_config_tests DISCOVERY_TIMEOUT 60
   PROPERTIES ENVIRONMENT "HSDSLAM_SHARED=${HSDSLAM_SHARED_DIR}")

@@ -7,6 +7,7 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 #include <string>
+#include <utility>
 
 #include "tests/cli.h"
 #include "tests/testing.h"
@@ -89,6 +90,26 @@ TEST_F(CliConfig, UnknownKeysAndOtherCommandsConfigsAreErrors) {
   r = Run("sparse", "--config " + Quote(dense) + " --out " + Quote(dir_ / "o"));
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.output.find("error:"), std::string::npos) << r.output;
+}
+
+// The presets in configs/ load for every tracking command and set what they say.
+TEST_F(CliConfig, PresetsLoad) {
+  const fs::path configs = fs::path(HSDSLAM_SOURCE_DIR) / "configs";
+  const std::pair<const char*, const char*> presets[] = {{"town.json", "predicted"},
+                                                         {"kitti.json", "stereo"}};
+  for (const auto& [file, source] : presets) {
+    for (const char* cmd : {"sparse", "dense", "run"}) {
+      const fs::path printed = dir_ / (std::string(cmd) + "_" + file);
+      const testing::CliResult r =
+          Run(cmd, "--config " + Quote(configs / file) + " --print-config > " + Quote(printed));
+      ASSERT_EQ(r.code, 0) << Slurp(printed);
+      const nlohmann::json p = ReadJson(printed);
+      EXPECT_EQ(p["depth"]["source"], source) << cmd << " " << file;
+    }
+  }
+  EXPECT_EQ(ReadJson(dir_ / "run_town.json")["depth"]["scale"]["method"], "ground");
+  const nlohmann::json tum = ReadJson(configs / "tum-7scenes.json");
+  EXPECT_EQ(tum["depth"]["source"], "sensor");
 }
 
 }  // namespace
