@@ -165,54 +165,111 @@ nlohmann::json LatencySummary(const RunLog& log) {
   return j;
 }
 
-// Loads frame i and its depth and hands them to the system; writes its frames.csv row and its
-// online pose. An unreadable frame is skipped, unusable depth dropped: neither ends a run.
+// Frame i and its usable depth. An unreadable frame is none, unusable depth empty: neither ends
+// a run.
+struct Inputs {
+  std::optional<io::Frame> frame;
+  cv::Mat depth;
+  double load_ms = 0, depth_ms = 0;
+};
+
+Inputs LoadInputs(const io::Sequence& seq, depth::DepthSource& source, size_t i,
+                  std::vector<std::string>* warnings) {
+  Inputs in;
+  auto t0 = Clock::now();
+  try {
+    in.frame = seq.LoadFrame(i);
+  } catch (const std::exception& e) {  // io::IoError, or a decoder's cv::Exception
+    warnings->push_back(fmt::format("unreadable: {} (skipped)", e.what()));
+  }
+  in.load_ms = io::MsSince(t0);
+  if (!in.frame) return in;
+  t0 = Clock::now();
+  try {
+    depth::DepthMap dm = source.ComputeFrame(seq, *in.frame);
+    if (dm.valid) in.depth = dm.depth;
+  } catch (const std::exception& e) {  // an unreadable depth file or LiDAR scan: no depth
+    warnings->push_back(fmt::format("depth: {} (frame processed without depth)", e.what()));
+  }
+  in.depth = SanitiseDepth(in.depth, in.frame->gray.size(), warnings);
+  in.depth_ms = io::MsSince(t0);
+  return in;
+}
+
+// Runs frame i through the system; writes its frames.csv row and its online pose, both flushed.
 void ProcessFrame(const io::Sequence& seq, depth::DepthSource& source, SlamSystem& system, size_t i,
                   RunLog* log, std::ofstream& frames_csv, std::ofstream& online) {
   ++log->processed;
   std::vector<std::string> warnings;
+  const Inputs in = LoadInputs(seq, source, i, &warnings);
   FrameReport report;
   report.status = FrameStatus::kSkipped;
-  double depth_ms = 0;
-  std::optional<io::Frame> frame;
-  auto t0 = Clock::now();
-  try {
-    frame = seq.LoadFrame(i);
-  } catch (const std::exception& e) {  // io::IoError, or a decoder's cv::Exception
-    warnings.push_back(fmt::format("unreadable: {} (skipped)", e.what()));
-  }
-  const double load_ms = io::MsSince(t0);
-  if (frame) {
-    t0 = Clock::now();
-    cv::Mat depth;
-    try {
-      depth::DepthMap dm = source.ComputeFrame(seq, *frame);
-      if (dm.valid) depth = dm.depth;
-    } catch (const std::exception& e) {  // a missing or unreadable depth file: no depth
-      warnings.push_back(fmt::format("depth: {} (frame processed without depth)", e.what()));
-    }
-    depth = SanitiseDepth(depth, frame->gray.size(), &warnings);
-    depth_ms = io::MsSince(t0);
-    report = system.Process(*frame, depth);
+  if (in.frame) {
+    report = system.Process(*in.frame, in.depth);
     warnings.insert(warnings.end(), report.warnings.begin(), report.warnings.end());
   }
   CountWarnings(i, warnings, log);
   const std::string status(FrameStatusName(report.status));
   ++log->status_counts[status];
-  const double total = load_ms + depth_ms + report.process_ms;
-  if (frame) {
+  const double total = in.load_ms + in.depth_ms + report.process_ms;
+  if (in.frame) {
     log->latency_ms.push_back(total);
     log->latency_frame.push_back(i);
   }
-  const double stamp = frame ? frame->timestamp : seq.Timestamp(i);
-  frames_csv << fmt::format("{},{:.6f},{},{:.3f},{:.3f},{:.3f},{:.3f}", i, stamp, status, load_ms,
-                            depth_ms, report.process_ms, total);
+  const double stamp = in.frame ? in.frame->timestamp : seq.Timestamp(i);
+  frames_csv << fmt::format("{},{:.6f},{},{:.3f},{:.3f},{:.3f},{:.3f}", i, stamp, status,
+                            in.load_ms, in.depth_ms, report.process_ms, total);
   for (const std::string& c : report.columns) frames_csv << ',' << c;
   frames_csv << std::endl;  // flushed: a crash keeps every finished frame
   const bool trusted =
       report.status != FrameStatus::kLost && report.status != FrameStatus::kSkipped;
   if (report.T_world_cam && trusted)
     online << io::TumLine(stamp, *report.T_world_cam) << std::flush;
+}
+
+// The frame loop over [first, end); false when `stop` ended it early.
+bool RunFrames(const io::Sequence& seq, depth::DepthSource& source, SlamSystem& system,
+               const SequenceRunnerOptions& options, size_t end, const std::atomic<bool>* stop,
+               RunLog* log) {
+  const auto t_start = Clock::now();
+  std::ofstream frames_csv = OpenOutput(options.out / "frames.csv");
+  frames_csv << "frame,timestamp,status,load_ms,depth_ms,process_ms,total_ms";
+  for (const std::string& c : system.Columns()) frames_csv << ',' << c;
+  frames_csv << '\n';
+  std::ofstream online = OpenOutput(options.out / "trajectory_online.tum");
+  const size_t n = end - options.first;
+  int last_decile = 0;
+  for (size_t i = options.first; i < end; ++i) {
+    if (stop != nullptr && stop->load()) return false;
+    ProcessFrame(seq, source, system, i, log, frames_csv, online);
+    const int decile = static_cast<int>(10 * (i + 1 - options.first) / n);
+    if (options.progress && decile > last_decile) {
+      last_decile = decile;
+      spdlog::info("{}%: {}/{} frames, {:.1f} s", 10 * decile, i + 1 - options.first, n,
+                   io::MsSince(t_start) / 1000.0);
+    }
+  }
+  return true;
+}
+
+// trajectory.tum (lost frames left out, as ORB-SLAM3 writes it) and trajectory.kitti; returns the
+// number of poses in the TUM file.
+size_t WriteTrajectories(const std::vector<FinalPose>& poses, const fs::path& out, size_t first,
+                         size_t processed) {
+  io::Trajectory tum;
+  for (const FinalPose& p : poses) {
+    if (p.lost) continue;
+    tum.stamps.push_back(p.timestamp);
+    tum.poses.push_back(p.T_world_cam);
+  }
+  io::WriteTumTrajectory(out / "trajectory.tum", tum);
+  io::WriteKittiTrajectory(out / "trajectory.kitti", KittiLines(poses, first, first + processed));
+  return tum.size();
+}
+
+size_t StatusCount(const RunLog& log, FrameStatus s) {
+  const auto it = log.status_counts.find(std::string(FrameStatusName(s)));
+  return it == log.status_counts.end() ? 0 : it->second;
 }
 
 }  // namespace
@@ -225,69 +282,33 @@ SequenceRunner::SequenceRunner(const io::Sequence& seq, depth::DepthSource& dept
 
 nlohmann::json SequenceRunner::Run(SlamSystem& system, const std::atomic<bool>* stop) {
   const auto t_start = Clock::now();
-  const size_t first = options_.first;
-  const size_t end = CheckedEndFrame(seq_, first, options_.frames);
-  const fs::path& out = options_.out;
-  fs::create_directories(out);
-
-  std::ofstream frames_csv = OpenOutput(out / "frames.csv");
-  frames_csv << "frame,timestamp,status,load_ms,depth_ms,process_ms,total_ms";
-  for (const std::string& c : system.Columns()) frames_csv << ',' << c;
-  frames_csv << '\n';
-  std::ofstream online = OpenOutput(out / "trajectory_online.tum");
-
+  const size_t end = CheckedEndFrame(seq_, options_.first, options_.frames);
+  fs::create_directories(options_.out);
   RunLog log;
-  bool interrupted = false;
-  int last_decile = 0;
-  for (size_t i = first; i < end; ++i) {
-    if (stop != nullptr && stop->load()) {
-      interrupted = true;
-      break;
-    }
-    ProcessFrame(seq_, depth_, system, i, &log, frames_csv, online);
-    const int decile = static_cast<int>(10 * (i + 1 - first) / (end - first));
-    if (options_.progress && decile > last_decile) {
-      last_decile = decile;
-      spdlog::info("{}%: {}/{} frames, {:.1f} s", 10 * decile, i + 1 - first, end - first,
-                   io::MsSince(t_start) / 1000.0);
-    }
-  }
+  const bool interrupted = !RunFrames(seq_, depth_, system, options_, end, stop, &log);
   if (interrupted) spdlog::warn("interrupted: writing the outputs of the frames done so far");
   system.Finish();
-
   const std::vector<FinalPose> poses = system.FinalTrajectory();
-  io::Trajectory tum;
-  for (const FinalPose& p : poses) {
-    if (p.lost) continue;  // as ORB-SLAM3 writes TUM files
-    tum.stamps.push_back(p.timestamp);
-    tum.poses.push_back(p.T_world_cam);
-  }
-  io::WriteTumTrajectory(out / "trajectory.tum", tum);
-  io::WriteKittiTrajectory(out / "trajectory.kitti",
-                           KittiLines(poses, first, first + log.processed));
 
   nlohmann::json summary;
   summary["sequence"] = seq_.Root().string();
   summary["format"] = seq_.Format();
-  summary["first_frame"] = first;
-  summary["frames"] = end - first;
+  summary["first_frame"] = options_.first;
+  summary["frames"] = end - options_.first;
   summary["frames_processed"] = log.processed;
   summary["interrupted"] = interrupted;
   summary["depth_source"] = depth_.Name();
   summary["frame_status"] = log.status_counts;
-  const auto count = [&](FrameStatus s) {
-    const auto it = log.status_counts.find(std::string(FrameStatusName(s)));
-    return it == log.status_counts.end() ? size_t{0} : it->second;
-  };
-  summary["frames_lost"] = count(FrameStatus::kLost);
-  summary["frames_skipped"] = count(FrameStatus::kSkipped);
-  summary["frames_with_pose"] = tum.size();
+  summary["frames_lost"] = StatusCount(log, FrameStatus::kLost);
+  summary["frames_skipped"] = StatusCount(log, FrameStatus::kSkipped);
+  summary["frames_with_pose"] =
+      WriteTrajectories(poses, options_.out, options_.first, log.processed);
   summary["warnings"] = log.warning_counts;
   summary["latency"] = LatencySummary(log);
-  system.WriteOutputs(out, &summary);
+  system.WriteOutputs(options_.out, &summary);
   summary.update(EvaluateAgainstGroundTruth(seq_, poses));
   summary["wall_s"] = io::MsSince(t_start) / 1000.0;
-  WriteSummary(out / "summary.json", summary);
+  WriteSummary(options_.out / "summary.json", summary);
   if (summary.contains("ate_se3_rmse_m")) {
     spdlog::info("ATE (SE3) RMSE {:.4f} m over {} frames", summary["ate_se3_rmse_m"].get<double>(),
                  summary["ate_pairs"].get<size_t>());

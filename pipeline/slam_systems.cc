@@ -102,6 +102,38 @@ nlohmann::json MappingJson(const sparse::LocalMappingStats& ms) {
           {"local_ba_aborted", ms.local_ba_aborted}};
 }
 
+// loops.csv of the hybrid system (each sparse loop as the dense side handled it); returns the
+// same as JSON for the summary.
+nlohmann::json WriteHybridLoops(const std::vector<HybridLoopRecord>& records,
+                                const fs::path& file) {
+  std::ofstream f(file);
+  if (!f) throw io::IoError(file, "cannot write");
+  f << "frame,loop_keyframe_frame,matched_frame,stage,deformed,constraints,nodes,"
+       "mean_error_before_m,mean_error_after_m,ms,outcome\n";
+  nlohmann::json loops = nlohmann::json::array();
+  for (const HybridLoopRecord& l : records) {
+    f << fmt::format("{},{},{},{},{},{},{},{:.4f},{:.4f},{:.1f},{}\n", l.frame_index,
+                     l.loop_keyframe_frame, l.matched_frame, l.stage, l.deformed ? 1 : 0,
+                     l.constraints, l.nodes, l.mean_error_before_m, l.mean_error_after_m, l.ms,
+                     CsvField(l.outcome));
+    spdlog::info("loop ({}) at frame {}: keyframe of frame {} -> frame {}: {}", l.stage,
+                 l.frame_index, l.loop_keyframe_frame, l.matched_frame, l.outcome);
+    loops.push_back({{"frame", l.frame_index},
+                     {"loop_keyframe_frame", l.loop_keyframe_frame},
+                     {"matched_frame", l.matched_frame},
+                     {"stage", l.stage},
+                     {"deformed", l.deformed},
+                     {"constraints", l.constraints},
+                     {"nodes", l.nodes},
+                     {"mean_error_before_m", l.mean_error_before_m},
+                     {"mean_error_after_m", l.mean_error_after_m},
+                     {"ms", l.ms},
+                     {"outcome", l.outcome}});
+  }
+  if (!f) throw io::IoError(file, "write failed");
+  return loops;
+}
+
 std::vector<FinalPose> SparseFinal(const sparse::SparseSlam& slam) {
   std::vector<FinalPose> out;
   for (const sparse::TrajectoryEntry& e : slam.Trajectory()) {
@@ -375,31 +407,7 @@ void HybridSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) co
     WriteRenders(slam_.map(), seq_.Camera(), results.front().T_world_cam,
                  results.back().T_world_cam, out);
   }
-  std::ofstream f(out / "loops.csv");
-  if (!f) throw io::IoError(out / "loops.csv", "cannot write");
-  f << "frame,loop_keyframe_frame,matched_frame,stage,deformed,constraints,nodes,"
-       "mean_error_before_m,mean_error_after_m,ms,outcome\n";
-  nlohmann::json loops = nlohmann::json::array();
-  for (const HybridLoopRecord& l : slam_.Loops()) {
-    f << fmt::format("{},{},{},{},{},{},{},{:.4f},{:.4f},{:.1f},{}\n", l.frame_index,
-                     l.loop_keyframe_frame, l.matched_frame, l.stage, l.deformed ? 1 : 0,
-                     l.constraints, l.nodes, l.mean_error_before_m, l.mean_error_after_m, l.ms,
-                     CsvField(l.outcome));
-    spdlog::info("loop ({}) at frame {}: keyframe of frame {} -> frame {}: {}", l.stage,
-                 l.frame_index, l.loop_keyframe_frame, l.matched_frame, l.outcome);
-    loops.push_back({{"frame", l.frame_index},
-                     {"loop_keyframe_frame", l.loop_keyframe_frame},
-                     {"matched_frame", l.matched_frame},
-                     {"stage", l.stage},
-                     {"deformed", l.deformed},
-                     {"constraints", l.constraints},
-                     {"nodes", l.nodes},
-                     {"mean_error_before_m", l.mean_error_before_m},
-                     {"mean_error_after_m", l.mean_error_after_m},
-                     {"ms", l.ms},
-                     {"outcome", l.outcome}});
-  }
-  if (!f) throw io::IoError(out / "loops.csv", "write failed");
+  const nlohmann::json loops = WriteHybridLoops(slam_.Loops(), out / "loops.csv");
 
   nlohmann::json& s = *summary;
   s["system"] = "hybrid";
