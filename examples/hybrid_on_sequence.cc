@@ -33,7 +33,8 @@ int main(int argc, char** argv) {
     run.frames = argc > 4 ? std::stoul(argv[4]) : 0;
     const size_t end = pipeline::CheckedEndFrame(*seq, run.first, run.frames);
 
-    pipeline::HybridSlamOptions options;  // the library's defaults
+    pipeline::HybridSlamOptions options;  // the library's defaults, but depth trusted by its source
+    options.sparse.depth_weight = pipeline::DefaultDepthWeight(depth_options.source);
     options.Check();
     pipeline::VocabularyChoice vocabulary =
         pipeline::LoadOrTrainVocabulary("", *seq, run.first, end, 20, options.sparse.orb);

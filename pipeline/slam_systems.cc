@@ -173,6 +173,14 @@ VocabularyChoice LoadOrTrainVocabulary(const std::string& file, const io::Sequen
   return v;
 }
 
+// Ground truth is exact up to rendering, so it may pin the scale hard; measured sources
+// (sensor, stereo, LiDAR, networks) keep ORB-SLAM's weight. On the rendered `loop` drive, w = 10
+// takes the scale error from 1 % to 0.1 %, while w = 4 costs 7-Scenes' Kinect depth 5 mm of ATE
+// and predicted depth 0.1 % of t_rel (docs/BENCHMARKS.md).
+double DefaultDepthWeight(const std::string& depth_source) {
+  return depth_source == "gt" ? 10.0 : 1.0;
+}
+
 FrameStatus SparseFrameStatus(const sparse::FrameResult& r) {
   if (r.state != sparse::TrackingState::kOk) return FrameStatus::kLost;
   return r.method == "relocalisation" ? FrameStatus::kRelocalised : FrameStatus::kTracked;

@@ -31,6 +31,9 @@ VocabularyChoice LoadOrTrainVocabulary(const std::string& file, const io::Sequen
                                        size_t first, size_t end, size_t train_frames,
                                        const sparse::OrbExtractorOptions& orb);
 
+// Trust in depth for the sparse BA (SparseSlamOptions::depth_weight) by depth source name.
+double DefaultDepthWeight(const std::string& depth_source);
+
 // Sparse tracking states of the runner's statuses: OK (relocalisation when that is how it got
 // there) or lost (not initialised, recently lost, lost).
 FrameStatus SparseFrameStatus(const sparse::FrameResult& r);

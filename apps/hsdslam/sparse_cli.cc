@@ -8,14 +8,6 @@
 
 namespace hsdslam::app {
 
-// Ground truth is exact up to rendering, so it may pin the scale hard; measured sources
-// (sensor, stereo, LiDAR, networks) keep ORB-SLAM's weight. On the rendered `loop` drive, w = 10
-// takes the scale error from 1 % to 0.1 %, while w = 4 costs 7-Scenes' Kinect depth 5 mm of ATE
-// and predicted depth 0.1 % of t_rel (docs/BENCHMARKS.md).
-double DefaultDepthWeight(const std::string& depth_source) {
-  return depth_source == "gt" ? 10.0 : 1.0;
-}
-
 void AddSparseCliOptions(CLI::App& sub, SparseCliOptions& o) {
   sub.add_option("--frames", o.frames, "Number of frames to process (0 = all)")
       ->capture_default_str();
@@ -62,7 +54,7 @@ void ApplySparseCliOptions(const SparseCliOptions& cli, const io::Sequence& seq,
   options->deterministic = !cli.free_running;
   options->loops.enabled = !cli.no_loops;
   options->depth_weight =
-      cli.depth_weight > 0 ? cli.depth_weight : DefaultDepthWeight(depth_source);
+      cli.depth_weight > 0 ? cli.depth_weight : pipeline::DefaultDepthWeight(depth_source);
 }
 
 double ResolvedBaseline(const SparseCliOptions& cli, const io::Sequence& seq) {

@@ -10,6 +10,7 @@
 #include "geometry/pinhole_camera.h"
 #include "io/sequence.h"
 #include "pipeline/sequence_runner.h"
+#include "pipeline/slam_systems.h"
 #include "pipeline/stop_signal.h"
 #include "sparse/sparse_slam.h"
 
@@ -22,7 +23,7 @@ struct SparseCliOptions {
   std::string vocab;
   size_t vocab_frames = 20;
   int features = 0;           // 0: 1000 below 1000 px width, else 2000
-  double depth_weight = 0.0;  // 0: by depth source (DefaultDepthWeight)
+  double depth_weight = 0.0;  // 0: by depth source (pipeline::DefaultDepthWeight)
   double th_depth = sparse::SparseSlamOptions{}.th_depth;
   double depth_edge = sparse::SparseSlamOptions{}.depth_edge_threshold;
   double baseline = 0.0;  // 0: the sequence's own, else the virtual bf
@@ -39,9 +40,6 @@ void ApplySparseCliOptions(const SparseCliOptions& cli, const io::Sequence& seq,
 
 // The stereo baseline the tracker gets: --baseline, else the sequence's (0: virtual).
 double ResolvedBaseline(const SparseCliOptions& cli, const io::Sequence& seq);
-
-// Trust in depth for the sparse BA by depth source (SparseSlamOptions::depth_weight).
-double DefaultDepthWeight(const std::string& depth_source);
 
 // Runs frames [first, first + frames) (frames 0: to the end) of `seq` through `system` into `out`
 // (the SequenceRunner), stopping cleanly on `stop`. Returns the exit status: 0, or 130 when
