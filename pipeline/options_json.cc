@@ -111,7 +111,7 @@ void Merge(const nlohmann::json& j, const std::string& where, T* o) {
   nlohmann::json current = *o;
   MergeKnownKeys(j, where, &current);
   try {
-    *o = current.get<T>();
+    current.get_to(*o);  // listed fields; an unlisted one keeps its value
   } catch (const nlohmann::json::exception& e) {
     throw std::invalid_argument(where + ": " + e.what());
   }
@@ -138,3 +138,31 @@ void MergeJson(const nlohmann::json& j, const std::string& where, depth::DepthSo
 }
 
 }  // namespace hsdslam::pipeline
+// A field added to an options struct changes its size: these fail until the field is listed above
+// (an unlisted field would silently keep its default through a configuration). Sizes of GCC 12 on
+// x86-64 (Debian 12, the supported platform).
+static_assert(sizeof(hsdslam::sparse::OrbExtractorOptions) == 32,
+              "a field was added: list it above");
+static_assert(sizeof(hsdslam::sparse::TrackingOptions) == 56, "a field was added: list it above");
+static_assert(sizeof(hsdslam::sparse::LocalMappingOptions) == 40,
+              "a field was added: list it above");
+static_assert(sizeof(hsdslam::sparse::LoopClosingOptions) == 96,
+              "a field was added: list it above");
+static_assert(sizeof(hsdslam::sparse::SparseSlamOptions) == 272,
+              "a field was added: list it above");
+static_assert(sizeof(hsdslam::dense::SurfelMapOptions) == 12, "a field was added: list it above");
+static_assert(sizeof(hsdslam::dense::PreprocessOptions) == 20, "a field was added: list it above");
+static_assert(sizeof(hsdslam::dense::FusionOptions) == 44, "a field was added: list it above");
+static_assert(sizeof(hsdslam::dense::TrackerOptions) == 80, "a field was added: list it above");
+static_assert(sizeof(hsdslam::dense::DenseSlamOptions) == 192, "a field was added: list it above");
+static_assert(sizeof(hsdslam::dense::DeformationGraphOptions) == 80,
+              "a field was added: list it above");
+static_assert(sizeof(hsdslam::depth::OnnxDepthOptions) == 224, "a field was added: list it above");
+static_assert(sizeof(hsdslam::depth::StereoOptions) == 48, "a field was added: list it above");
+static_assert(sizeof(hsdslam::depth::GroundPlaneOptions) == 80, "a field was added: list it above");
+static_assert(sizeof(hsdslam::depth::ScaleRecoveryOptions) == 112,
+              "a field was added: list it above");
+static_assert(sizeof(hsdslam::depth::DepthSourceOptions) == 496,
+              "a field was added: list it above");
+static_assert(sizeof(hsdslam::pipeline::HybridSlamOptions) == 560,
+              "a field was added: list it above");
