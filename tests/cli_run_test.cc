@@ -1,11 +1,11 @@
 // System tests of `hsdslam run`, the hybrid system: the program as a user runs it, on a drive the
 // program renders itself.
+#include <gtest/gtest.h>
+
 #include <filesystem>
 #include <fstream>
-#include <string>
-
-#include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
+#include <string>
 
 #include "tests/cli.h"
 #include "tests/testing.h"
@@ -38,12 +38,13 @@ TEST(CliRun, WritesTheTrajectoryMapAndSummaryOfARenderedDrive) {
   ASSERT_EQ(r.code, 0) << r.output;
   r = RunHsdslam("run " + Quote(dir / "seq") + " --depth gt --out " + Quote(dir / "out"));
   ASSERT_EQ(r.code, 0) << r.output;
-  for (const char* f : {"trajectory.tum", "trajectory.kitti", "sparse_trajectory.tum", "map.ply",
-                        "loops.csv", "timing.csv", "summary.json", "render_final.png"}) {
+  for (const char* f :
+       {"trajectory.tum", "trajectory.kitti", "sparse_trajectory.tum", "map.ply", "loops.csv",
+        "frames.csv", "trajectory_online.tum", "summary.json", "render_final.png"}) {
     EXPECT_TRUE(std::filesystem::exists(dir / "out" / f)) << f;
   }
   EXPECT_EQ(CountLines(dir / "out" / "trajectory.kitti"), static_cast<size_t>(frames));
-  EXPECT_EQ(CountLines(dir / "out" / "timing.csv"), static_cast<size_t>(frames) + 1);
+  EXPECT_EQ(CountLines(dir / "out" / "frames.csv"), static_cast<size_t>(frames) + 1);
   EXPECT_EQ(CountLines(dir / "out" / "loops.csv"), 1u);  // the header: no revisit
   const nlohmann::json s = ReadJson(dir / "out" / "summary.json");
   EXPECT_EQ(s["frames"].get<int>(), frames);
@@ -53,6 +54,26 @@ TEST(CliRun, WritesTheTrajectoryMapAndSummaryOfARenderedDrive) {
   ASSERT_TRUE(s.contains("ate_se3_rmse_m")) << s.dump();
   EXPECT_LT(s["ate_se3_rmse_m"].get<double>(), 0.2);
   EXPECT_GT(s["pose_source"].value("dense", 0), frames / 2);
+}
+
+// TUM freiburg1 has lens distortion: `run` and `dense` undistort colour and depth for the dense
+// side (before, DenseSlam refused the camera).
+TEST(CliRun, UndistortsTumFreiburg1ForTheDenseSide) {
+  const auto seq = testing::SharedData("tum-rgbd/rgbd_dataset_freiburg1_xyz_first37");
+  HSDSLAM_REQUIRE_DATA(seq);
+  const auto dir = testing::TempDir("tum");
+  for (const char* cmd : {"run", "dense"}) {
+    const auto out = dir / cmd;
+    const testing::CliResult r = RunHsdslam(std::string(cmd) + " " + Quote(seq) +
+                                            " --depth sensor --frames 20 --no-render --out " +
+                                            Quote(out));
+    ASSERT_EQ(r.code, 0) << r.output;
+    const nlohmann::json s = ReadJson(out / "summary.json");
+    EXPECT_EQ(s["frames_processed"].get<int>(), 20) << cmd;
+    ASSERT_TRUE(s.contains("ate_se3_rmse_m")) << s.dump();
+    EXPECT_LT(s["ate_se3_rmse_m"].get<double>(), 0.03) << cmd;  // a handheld desk, centimetres
+    EXPECT_GT(s["stable_surfels"].get<int>(), 1000) << cmd;
+  }
 }
 
 TEST(CliRun, BadInputIsOneErrorLineAndNonZeroExit) {

@@ -1,8 +1,5 @@
 #include "apps/hsdslam/depth_cli.h"
 
-#include <spdlog/spdlog.h>
-
-#include <chrono>
 #include <stdexcept>
 
 #include "io/error.h"
@@ -154,28 +151,6 @@ std::unique_ptr<depth::DepthSource> MakeDepthSourceFromCli(const DepthCliOptions
   auto source = depth::MakeDepthSource(ResolveDepthOptions(options, seq));
   source->CheckSequence(seq);
   return source;
-}
-
-std::optional<FrameWithDepth> LoadFrameWithDepth(const io::Sequence& seq,
-                                                 depth::DepthSource& source, size_t index) {
-  using Clock = std::chrono::steady_clock;
-  const auto ms = [](Clock::time_point t0) {
-    return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
-  };
-  FrameWithDepth f;
-  auto t0 = Clock::now();
-  try {
-    f.frame = seq.LoadFrame(index, source.Needs());  // decode only what the source reads
-  } catch (const io::IoError& e) {
-    spdlog::warn("frame {}: {} (skipped)", index, e.what());
-    return std::nullopt;
-  }
-  f.load_ms = ms(t0);
-  t0 = Clock::now();
-  depth::DepthMap dm = source.ComputeFrame(seq, f.frame);
-  if (dm.valid) f.depth = dm.depth;
-  f.depth_ms = ms(t0);
-  return f;
 }
 
 }  // namespace hsdslam::app
