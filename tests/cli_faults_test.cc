@@ -97,11 +97,13 @@ TEST_F(CliFaults, BadImagesAndDepthFilesAreSkippedOrTrackedWithoutDepth) {
   const std::vector<std::string> status = Statuses(out / "frames.csv");
   ASSERT_EQ(status.size(), static_cast<size_t>(kFrames));
   EXPECT_EQ(status[5], "skipped");   // the image cannot be decoded
-  EXPECT_EQ(status[8], "skipped");   // the sequence's own depth file is missing
+  // The sequence's own depth file is broken, but --depth predicted never reads it (the runner loads
+  // only what the depth source needs: io::FrameRequest).
+  EXPECT_NE(status[8], "skipped");
   EXPECT_NE(status[10], "skipped");  // wrong-size predicted depth: tracked without it
   EXPECT_NE(status[11], "skipped");  // missing predicted depth: likewise
   const nlohmann::json s = ReadJson(out / "summary.json");
-  EXPECT_EQ(s["frames_skipped"].get<int>(), 2);
+  EXPECT_EQ(s["frames_skipped"].get<int>(), 1);
   for (int i = 13; i <= 15; ++i) EXPECT_EQ(status[i], "lost") << i;  // nothing to track
   EXPECT_EQ(status[0], "tracked");
   // Honest counts: the summary, frames.csv and trajectory.tum agree; lost frames are not in the
@@ -109,7 +111,7 @@ TEST_F(CliFaults, BadImagesAndDepthFilesAreSkippedOrTrackedWithoutDepth) {
   const size_t lost = static_cast<size_t>(std::count(status.begin(), status.end(), "lost"));
   EXPECT_EQ(s["frames_lost"].get<size_t>(), lost);
   const size_t with_pose = s["frames_with_pose"].get<size_t>();
-  EXPECT_EQ(with_pose, kFrames - lost - 2);
+  EXPECT_EQ(with_pose, kFrames - lost - 1);
   EXPECT_EQ(Lines(out / "trajectory.tum").size(), with_pose);
   ASSERT_TRUE(s.contains("ate_pairs"));
   EXPECT_EQ(s["ate_pairs"].get<size_t>(), with_pose);
