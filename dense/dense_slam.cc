@@ -21,7 +21,36 @@ bool SameBits(const cv::Mat& a, const cv::Mat& b) {
   return true;
 }
 
+// Stable threshold for network-like (relative) and stereo noise: measured on the loop render,
+// see docs/BENCHMARKS.md ("stable threshold").
+constexpr float kStableConfidenceNetwork = 3.0f;
+
+TrackerOptions RefinerOptions(const DenseSlamOptions& o) {
+  TrackerOptions t = o.tracker;
+  t.require_lower_cost = t.require_lower_cost || o.refine_only_if_lower_cost;
+  return t;
+}
+
 }  // namespace
+
+float DefaultStableConfidence(const io::DepthNoiseModel& noise) {
+  switch (noise.kind) {
+    case io::DepthNoiseKind::kRelative:
+    case io::DepthNoiseKind::kStereo:
+      return kStableConfidenceNetwork;
+    case io::DepthNoiseKind::kConstant:
+    case io::DepthNoiseKind::kStructuredLight:
+      break;
+  }
+  return 10.0f;
+}
+
+void ApplyDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* options) {
+  noise.Check();
+  options->fusion.noise = noise;
+  options->tracker.noise = noise;
+  options->map.c_stable = DefaultStableConfidence(noise);
+}
 
 void DenseSlamOptions::Check() const {
   map.Check();
@@ -45,7 +74,11 @@ void DenseSlamOptions::Check() const {
 }
 
 DenseSlam::DenseSlam(const geometry::PinholeCamera& camera, DenseSlamOptions options)
-    : camera_(camera), options_(options), tracker_(options.tracker), map_(options.map) {
+    : camera_(camera),
+      options_(options),
+      tracker_(options.tracker),
+      refiner_(RefinerOptions(options)),
+      map_(options.map) {
   options_.Check();
   if (auto why = camera_.Validate()) {
     throw std::invalid_argument("DenseSlam: invalid camera: " + *why);
@@ -96,7 +129,7 @@ TrackingResult DenseSlam::TrackWithFallbacks(const InputFrame& input,
   };
   if (T_world_init) {
     *init = "caller";
-    return track(*T_world_init);
+    return refiner_.Track(input, last_prediction_, T_world_last_, *T_world_init, camera_);
   }
   const bool use_velocity = UseVelocity();
   TrackingResult first;
@@ -132,7 +165,7 @@ TrackingResult DenseSlam::TrackWithFallbacks(const InputFrame& input,
 }
 
 DenseFrameResult DenseSlam::Process(const cv::Mat& image, const cv::Mat& depth,
-                                    const std::optional<geometry::SE3>& T_world_init) {
+                                    const std::optional<geometry::SE3>& T_world_init, bool track) {
   DenseFrameResult res;
   res.frame = frame_;
   if (options_.skip_repeated_depth && map_.size() > 0 && SameBits(depth, last_depth_)) {
@@ -156,6 +189,9 @@ DenseFrameResult DenseSlam::Process(const cv::Mat& image, const cv::Mat& depth,
     res.T_world_cam = guess;
     res.tracked = input.valid_pixels > 0;
     if (!res.tracked) res.failure = "no valid depth to start the map";
+  } else if (!track && T_world_init) {
+    res.T_world_cam = *T_world_init;
+    res.failure = "not tracked: fused at the caller's pose";
   } else {
     t0 = std::chrono::steady_clock::now();
     res.tracking = TrackWithFallbacks(input, T_world_init, &res.init);
@@ -164,8 +200,8 @@ DenseFrameResult DenseSlam::Process(const cv::Mat& image, const cv::Mat& depth,
     res.failure = res.tracking.failure;
     res.T_world_cam = res.tracking.T_world_cam;
   }
-  const bool fuse_anyway =
-      !res.tracked && T_world_init && options_.fuse_at_caller_pose && input.valid_pixels > 0;
+  const bool fuse_anyway = !res.tracked && T_world_init &&
+                           (options_.fuse_at_caller_pose || !track) && input.valid_pixels > 0;
   if (fuse_anyway) res.T_world_cam = *T_world_init;
 
   if (res.tracked || fuse_anyway) {

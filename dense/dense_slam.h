@@ -3,10 +3,9 @@
 // RGB-D frames and an optional initial pose and returns the refined pose.
 #pragma once
 
+#include <opencv2/core.hpp>
 #include <optional>
 #include <string>
-
-#include <opencv2/core.hpp>
 
 #include "dense/deformation_graph.h"
 #include "dense/frame_to_model_tracker.h"
@@ -50,8 +49,19 @@ struct DenseSlamOptions {
   // When the caller gives a pose and tracking from it fails, fuse the frame at the caller's pose
   // instead of dropping it (the hybrid pipeline: the sparse tracker's pose is trusted).
   bool fuse_at_caller_pose = false;
+  // A caller's pose is replaced by the aligned one only when the alignment does not raise the
+  // joint cost of the caller's pose (TrackerOptions::require_lower_cost; the hybrid system).
+  bool refine_only_if_lower_cost = false;
   void Check() const;
 };
+
+// The stable-confidence threshold for a depth source's noise model. Structured light, LiDAR and
+// exact depth: ElasticFusion's 10. Relative (network) noise: see dense_slam.cc for the
+// measurement behind it.
+float DefaultStableConfidence(const io::DepthNoiseModel& noise);
+
+// Sets the noise model of fusion and tracking and the stable threshold for a depth source.
+void ApplyDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* options);
 
 struct DenseFrameResult {
   int frame = 0;  // running frame number (the surfels' time)
@@ -77,8 +87,11 @@ class DenseSlam {
   // `image` CV_8UC3 BGR or CV_8UC1; `depth` CV_32F metres (0 invalid). Without an initial pose
   // tracking starts from the constant-velocity prediction (see the options for the fall-backs).
   // The first frame is placed at the initial pose (identity by default) and defines the map.
+  // With `track` false and a pose given, the frame is fused at that pose without tracking (the
+  // hybrid system's mode O).
   DenseFrameResult Process(const cv::Mat& image, const cv::Mat& depth,
-                           const std::optional<geometry::SE3>& T_world_init = std::nullopt);
+                           const std::optional<geometry::SE3>& T_world_init = std::nullopt,
+                           bool track = true);
 
   // Bends the map (every surfel by its init time) and the last tracked pose with an optimised
   // deformation graph, then re-renders the tracking model (a loop closure).
@@ -105,6 +118,7 @@ class DenseSlam {
   geometry::PinholeCamera camera_;
   DenseSlamOptions options_;
   FrameToModelTracker tracker_;
+  FrameToModelTracker refiner_;  // for a caller's pose (see refine_only_if_lower_cost)
   SurfelMap map_;
   int frame_ = 0;
   int fused_frames_ = 0;

@@ -1,11 +1,11 @@
 #include "dense/dense_slam.h"
 
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <cstdio>
 #include <limits>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "dense/test_scene.h"
 #include "geometry/umeyama.h"
@@ -167,7 +167,8 @@ TEST(DenseSlam, ForwardBootstrapFindsALargeFirstStep) {
 }
 
 // A patch of depth 6 cm too far (inside the 10 cm ICP gate) pulls the least-squares pose; the
-// Huber-weighted ICP rows (TrackerOptions::icp_huber_m) mostly ignore it.
+// Huber-weighted ICP rows (TrackerOptions::icp_huber_sigma, at the default 5 mm noise) mostly
+// ignore it.
 TEST(DenseSlam, HuberIcpResistsOutliersInsideTheGate) {
   testing::BoxRoom room;
   const geometry::PinholeCamera cam(320, 240, 160, 160, 159.5, 119.5);
@@ -175,22 +176,22 @@ TEST(DenseSlam, HuberIcpResistsOutliersInsideTheGate) {
   room.Render(cam, PathPose(0), &d0, &c0);
   room.Render(cam, PathPose(1), &d1, &c1);
   d1(cv::Rect(40, 20, 100, 80)) += 0.06f;
-  auto error = [&](float huber) {
+  auto error = [&](float huber_sigmas) {
     DenseSlamOptions opts;
     opts.preprocess.bilateral_radius = 0;
     opts.tracker.w_rgb = 0.0f;
-    opts.tracker.icp_huber_m = huber;
+    opts.tracker.icp_huber_sigma = huber_sigmas;
     DenseSlam slam(cam, opts);
     EXPECT_TRUE(slam.Process(c0, d0).tracked);
     const DenseFrameResult r = slam.Process(c1, d1);
     EXPECT_TRUE(r.tracked) << r.failure;
     return (PathPose(1).Inverse() * r.T_world_cam).Translation().norm();
   };
-  const double ls = error(0.0f), huber = error(0.005f);
+  const double ls = error(0.0f), huber = error(1.0f);
   std::printf("outlier patch: least squares %.2f mm, Huber 5 mm %.2f mm\n", 1e3 * ls, 1e3 * huber);
   EXPECT_LT(huber, 0.5 * ls);
   TrackerOptions bad;
-  bad.icp_huber_m = -1.0f;
+  bad.icp_huber_sigma = -1.0f;
   EXPECT_THROW(bad.Check(), std::invalid_argument);
 }
 

@@ -1,5 +1,9 @@
 #include "dense/frame_to_model_tracker.h"
 
+#include <tbb/parallel_for.h>
+
+#include <Eigen/Cholesky>
+#include <Eigen/Dense>
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -7,17 +11,12 @@
 #include <stdexcept>
 #include <vector>
 
-#include <Eigen/Cholesky>
-#include <Eigen/Dense>
-#include <tbb/parallel_for.h>
-
 namespace hsdslam::dense {
 namespace {
 
 constexpr float kNaN = std::numeric_limits<float>::quiet_NaN();
 constexpr int kLevels = 3;
 constexpr double kDegToRad = 3.14159265358979323846 / 180.0;
-using Mat6 = Eigen::Matrix<double, 6, 6>;
 
 struct Level {
   geometry::PinholeCamera camera;
@@ -46,8 +45,8 @@ struct LevelView {
 struct Accum {
   std::array<double, 21> H{};
   std::array<double, 6> g{};
-  double icp_sq = 0.0, rgb_sq = 0.0, cost = 0.0;
-  int n_icp = 0, n_rgb = 0;
+  double icp_sq = 0.0, icp_wsq = 0.0, rgb_sq = 0.0, cost = 0.0;
+  int n_icp = 0, n_rgb = 0, n_live = 0;
   // Adds the partial sums of one image row: rows(0:6, 0:6) = J^T W J, rows(0:6, 6) = J^T W r.
   void AddRows(const Eigen::Matrix<float, 8, 8>& rows) {
     int k = 0;
@@ -60,10 +59,12 @@ struct Accum {
     for (int k = 0; k < 21; ++k) H[k] += o.H[k];
     for (int k = 0; k < 6; ++k) g[k] += o.g[k];
     icp_sq += o.icp_sq;
+    icp_wsq += o.icp_wsq;
     rgb_sq += o.rgb_sq;
     cost += o.cost;
     n_icp += o.n_icp;
     n_rgb += o.n_rgb;
+    n_live += o.n_live;
   }
   Mat6 Hessian() const {
     Mat6 M;
@@ -75,9 +76,6 @@ struct Accum {
   }
   Vec6 Gradient() const { return Vec6(g.data()); }
 };
-
-// Rows per reduction chunk: fixed, so that the summation order never depends on scheduling.
-constexpr int kChunkRows = 8;
 
 bool Valid(const cv::Vec3f& v) { return !std::isnan(v[2]); }
 
@@ -106,10 +104,8 @@ bool PhotometricAt(const Eigen::Vector3d& p, double i_live, const cv::Mat& I, co
   if (J != nullptr) {
     const float dx = Sample(gx, x, y), dy = Sample(gy, x, y);
     if (std::isnan(dx) || std::isnan(dy)) return false;
-    const double ax = dx * camera.fx() * iz, ay = dy * camera.fy() * iz;
-    const Eigen::Vector3d a(ax, ay, -(ax * p.x() + ay * p.y()) * iz);  // dr/dp
-    J->head<3>() = a;
-    J->tail<3>() = p.cross(a);
+    const double pp[3] = {p.x(), p.y(), p.z()};
+    PhotometricRow<double>(pp, dx, dy, camera.fx(), camera.fy(), J->data());
   }
   return true;
 }
@@ -217,17 +213,31 @@ LevelView View(Level& lv) {
   return p;
 }
 
-double Huber(double r, double delta, double* weight) {
-  const double a = std::abs(r);
-  if (a <= delta) {
-    *weight = 1.0;
-    return r * r;
-  }
-  *weight = delta / a;
-  return 2.0 * delta * a - delta * delta;
-}
-
 }  // namespace
+
+std::string TrackingFailureName(TrackingFailure f) {
+  switch (f) {
+    case TrackingFailure::kNone:
+      return "none";
+    case TrackingFailure::kBadInput:
+      return "bad-input";
+    case TrackingFailure::kSparseModel:
+      return "sparse-model";
+    case TrackingFailure::kFewInliers:
+      return "few-inliers";
+    case TrackingFailure::kLargeResidual:
+      return "large-residual";
+    case TrackingFailure::kPoorlyConstrained:
+      return "poorly-constrained";
+    case TrackingFailure::kJump:
+      return "jump";
+    case TrackingFailure::kNonFinite:
+      return "non-finite";
+    case TrackingFailure::kCostNotLower:
+      return "cost-not-lower";
+  }
+  return "unknown";
+}
 
 void TrackerOptions::Check() const {
   for (int it : iterations) {
@@ -244,20 +254,23 @@ void TrackerOptions::Check() const {
   if (!(icp_max_angle_deg > 0.0f) || icp_max_angle_deg >= 90.0f) {
     throw std::invalid_argument("TrackerOptions: icp_max_angle_deg must be in (0, 90)");
   }
-  if (!(icp_huber_m >= 0.0f)) {
-    throw std::invalid_argument("TrackerOptions: icp_huber_m must be >= 0");
+  noise.Check();
+  if (!(icp_huber_sigma >= 0.0f)) {
+    throw std::invalid_argument("TrackerOptions: icp_huber_sigma must be >= 0");
   }
   if (w_rgb < 0.0f || !(rgb_huber > 0.0f) || !(rgb_max_depth_diff_m > 0.0f)) {
     throw std::invalid_argument(
         "TrackerOptions: w_rgb >= 0, rgb_huber > 0, rgb_max_depth_diff_m > 0 required");
   }
-  if (!(min_inlier_fraction >= 0.0f && min_inlier_fraction < 1.0f)) {
-    throw std::invalid_argument("TrackerOptions: min_inlier_fraction must be in [0, 1)");
+  if (!(min_inlier_fraction >= 0.0f && min_inlier_fraction < 1.0f) ||
+      !(min_inlier_share >= 0.0f && min_inlier_share < 1.0f)) {
+    throw std::invalid_argument(
+        "TrackerOptions: min_inlier_fraction and min_inlier_share must be in [0, 1)");
   }
   if (!(convergence_eps >= 0.0)) {
     throw std::invalid_argument("TrackerOptions: convergence_eps must be >= 0");
   }
-  if (!(max_icp_rms_m > 0.0f) || !(max_cov_diag > 0.0) || !(max_translation_jump_m > 0.0f) ||
+  if (!(max_icp_rms_sigma > 0.0f) || !(max_cov_diag > 0.0) || !(max_translation_jump_m > 0.0f) ||
       !(max_rotation_jump_deg > 0.0f)) {
     throw std::invalid_argument("TrackerOptions: failure thresholds must be positive");
   }
@@ -266,11 +279,9 @@ void TrackerOptions::Check() const {
 double IcpResidual(const geometry::SE3& T_model_live, const Eigen::Vector3d& v_live,
                    const Eigen::Vector3d& v_model, const Eigen::Vector3d& n_model, Vec6* J) {
   const Eigen::Vector3d p = T_model_live * v_live;
-  if (J != nullptr) {
-    J->head<3>() = n_model;
-    J->tail<3>() = p.cross(n_model);
-  }
-  return n_model.dot(p - v_model);
+  Vec6 J_local;
+  return IcpRow<double>(p.data(), v_model.data(), n_model.data(),
+                        J != nullptr ? J->data() : J_local.data());
 }
 
 bool PhotometricResidual(const geometry::SE3& T_model_live, const Eigen::Vector3d& v_live,
@@ -297,35 +308,20 @@ void ImageGradients(const cv::Mat& I, cv::Mat* gx, cv::Mat* gy) {
   });
 }
 
-FrameToModelTracker::FrameToModelTracker(TrackerOptions options) : options_(options) {
-  options_.Check();
-}
+namespace {
 
-TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPrediction& model,
-                                          const geometry::SE3& T_world_model,
-                                          const geometry::SE3& T_world_init,
-                                          const geometry::PinholeCamera& camera) const {
-  const TrackerOptions& o = options_;
-  TrackingResult result;
-  result.T_world_cam = T_world_init;
-  const int W = camera.width(), H = camera.height();
-  if (live.depth.cols != W || live.depth.rows != H || model.width != W || model.height != H) {
-    result.failure = "frame, model and camera sizes differ";
-    return result;
-  }
-  const int min_inliers = static_cast<int>(o.min_inlier_fraction * W * H);
-  if (static_cast<int>(live.valid_pixels) < std::max(min_inliers, 6)) {
-    result.failure = "too few valid depth pixels (" + std::to_string(live.valid_pixels) + ")";
-    return result;
-  }
-  const size_t model_pixels = model.ValidPixels();
-  if (static_cast<int>(model_pixels) < std::max(min_inliers, 6)) {
-    result.failure = "model prediction too sparse (" + std::to_string(model_pixels) + " pixels)";
-    return result;
-  }
-
-  // Pyramids.
+// Both sides of one alignment as image pyramids, with the plain views of the inner loop.
+struct Pyramid {
   std::array<Level, kLevels> levels;
+  std::array<LevelView, kLevels> views;
+  int num_levels = kLevels;
+};
+
+void BuildPyramid(const InputFrame& live, const ModelPrediction& model,
+                  const geometry::PinholeCamera& camera, const TrackerOptions& o, int num_levels,
+                  Pyramid* pyr) {
+  pyr->num_levels = num_levels;
+  auto& levels = pyr->levels;
   levels[0].camera = camera;
   levels[0].live_vertex = o.filtered_live_vertices ? live.vertex_filtered : live.vertex;
   levels[0].live_normal = live.normal;
@@ -334,7 +330,7 @@ TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPre
   levels[0].model_normal = model.normal;
   levels[0].model_intensity = model.intensity;
   cv::Mat depth_f = live.depth_filtered, depth_raw = live.depth;
-  for (int l = 1; l < kLevels; ++l) {
+  for (int l = 1; l < num_levels; ++l) {
     Level& lv = levels[l];
     const Level& up = levels[l - 1];
     lv.camera = Half(up.camera);
@@ -348,179 +344,334 @@ TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPre
     HalveModel(up.model_vertex, up.model_normal, &lv.model_vertex, &lv.model_normal);
     lv.model_intensity = HalveNanMean(up.model_intensity);
   }
-  for (Level& lv : levels) ImageGradients(lv.model_intensity, &lv.model_gx, &lv.model_gy);
+  for (int l = 0; l < num_levels; ++l) {
+    ImageGradients(levels[l].model_intensity, &levels[l].model_gx, &levels[l].model_gy);
+    pyr->views[l] = View(levels[l]);
+  }
+}
 
-  std::array<LevelView, kLevels> views;
-  for (int l = 0; l < kLevels; ++l) views[l] = View(levels[l]);
+// Per-pixel constants of one evaluation.
+struct EvalConstants {
+  Eigen::Matrix3f R;
+  Eigen::Vector3f t;
+  float fx, fy, cx, cy, fw, fh;
+  int w, h;
+  bool use_rgb, robust;
+  float icp_huber, icp_cap_scale, rgb_cap;
+};
 
-  const double cos_gate = std::cos(o.icp_max_angle_deg * kDegToRad);
-  std::vector<Accum> chunk_sums;
-  auto evaluate = [&](int l, const geometry::SE3& T, bool robust = true) {
-    const LevelView& pl = views[l];
-    const geometry::PinholeCamera& cam = levels[l].camera;
-    // Single precision inside the loop: positions to ~1e-7 relative, far below the noise.
-    const Eigen::Matrix3f R = T.RotationMatrix().cast<float>();
-    const Eigen::Vector3f t = T.Translation().cast<float>();
-    const float fx = static_cast<float>(cam.fx()), fy = static_cast<float>(cam.fy());
-    const float cx = static_cast<float>(cam.cx()), cy = static_cast<float>(cam.cy());
-    const int w = pl.w, h = pl.h;
-    const float fw = static_cast<float>(w), fh = static_cast<float>(h);
-    const bool use_rgb = o.w_rgb > 0.0f;
-    const float w_rgb = o.w_rgb, rgb_gate = o.rgb_max_depth_diff_m;
-    const double huber = o.rgb_huber;
-    const float gate_abs = o.icp_max_dist_m, gate_rel = o.icp_max_dist_rel;
-    const float cos_gate_f = static_cast<float>(cos_gate);
-    const float icp_huber = robust ? o.icp_huber_m : 0.0f;  // 0 = plain least squares
-    const int chunks = (h + kChunkRows - 1) / kChunkRows;
-    chunk_sums.assign(chunks, Accum{});
-    // Each chunk sums its own rows; the chunk sums are added in order below (deterministic).
-    tbb::parallel_for(0, chunks, [&](int c) {
-      Accum acc;
-      const float r00 = R(0, 0), r01 = R(0, 1), r02 = R(0, 2), r10 = R(1, 0), r11 = R(1, 1);
-      const float r12 = R(1, 2), r20 = R(2, 0), r21 = R(2, 1), r22 = R(2, 2);
-      const float tx = t.x(), ty = t.y(), tz = t.z();
-      const PhotoTap* photo = pl.photo.data();
-      // Rank-one updates of [J r 0]^T [J r 0] in single precision (vectorised), summed over one
-      // image row at a time and then added in double.
-      Eigen::Matrix<float, 8, 8> row_sum;
-      Eigen::Matrix<float, 8, 1> a;
-      for (int v = c * kChunkRows; v < std::min(h, (c + 1) * kChunkRows); ++v) {
-        row_sum.setZero();
-        double icp_sq = 0.0, rgb_sq = 0.0, cost = 0.0;
-        const size_t row = static_cast<size_t>(v) * w;
-        for (int u = 0; u < w; ++u) {
-          const float* lv = pl.live_vertex + 3 * (row + u);
-          if (std::isnan(lv[2])) continue;
-          const float px = r00 * lv[0] + r01 * lv[1] + r02 * lv[2] + tx;
-          const float py = r10 * lv[0] + r11 * lv[1] + r12 * lv[2] + ty;
-          const float pz = r20 * lv[0] + r21 * lv[1] + r22 * lv[2] + tz;
-          if (!(pz > 1e-6f)) continue;
-          const float iz = 1.0f / pz;
-          const float xf = fx * px * iz + cx, yf = fy * py * iz + cy;
-          // Projective association: the nearest model pixel.
-          const float xn = xf + 0.5f, yn = yf + 0.5f;
-          if (!(xn >= 0.0f && yn >= 0.0f && xn < fw && yn < fh)) continue;
-          const size_t mi =
-              3 * (static_cast<size_t>(static_cast<int>(yn)) * w + static_cast<int>(xn));
-          const float* mv = pl.model_vertex + mi;
-          if (std::isnan(mv[2])) continue;
-          const float* mn = pl.model_normal + mi;
-          const float* ln = pl.live_normal + 3 * (row + u);
-          const float dx = px - mv[0], dy = py - mv[1], dz = pz - mv[2];
-          // ICP row: r = n_m . (p - v_m), J = [n_m; p x n_m] (see IcpResidual).
-          if (!std::isnan(ln[2]) && !std::isnan(mn[2])) {
-            const float gate = std::max(gate_abs, gate_rel * pz);
-            if (dx * dx + dy * dy + dz * dz <= gate * gate) {
-              const float nx = r00 * ln[0] + r01 * ln[1] + r02 * ln[2];
-              const float ny = r10 * ln[0] + r11 * ln[1] + r12 * ln[2];
-              const float nz = r20 * ln[0] + r21 * ln[1] + r22 * ln[2];
-              if (nx * mn[0] + ny * mn[1] + nz * mn[2] >= cos_gate_f) {
-                const float r = mn[0] * dx + mn[1] * dy + mn[2] * dz;
-                a << mn[0], mn[1], mn[2], py * mn[2] - pz * mn[1], pz * mn[0] - px * mn[2],
-                    px * mn[1] - py * mn[0], r, 0.0f;
-                // Huber weight (part B, accuracy): sensor-noise tails and edge pixels.
-                const float wi =
-                    icp_huber > 0.0f && std::abs(r) > icp_huber ? icp_huber / std::abs(r) : 1.0f;
-                row_sum.noalias() += (wi * a) * a.transpose();
-                icp_sq += static_cast<double>(r) * r;
-                ++acc.n_icp;
-              }
-            }
-          }
-          // Photometric row (see PhotometricResidual): one bilinear fetch of I, gx, gy.
-          if (use_rgb && std::abs(dz) <= rgb_gate && xf >= 0.0f && yf >= 0.0f && xf <= fw - 1.0f &&
-              yf <= fh - 1.0f) {
-            const int x0 = std::min(static_cast<int>(xf), w - 2);
-            const int y0 = std::min(static_cast<int>(yf), h - 2);
-            const float ax = xf - static_cast<float>(x0), ay = yf - static_cast<float>(y0);
-            const PhotoTap* t0 = photo + static_cast<size_t>(y0) * w + x0;
-            const PhotoTap* t1 = t0 + w;
-            const float w00 = (1 - ay) * (1 - ax), w01 = (1 - ay) * ax;
-            const float w10 = ay * (1 - ax), w11 = ay * ax;
-            const float im = w00 * t0[0].i + w01 * t0[1].i + w10 * t1[0].i + w11 * t1[1].i;
-            const float gx = w00 * t0[0].gx + w01 * t0[1].gx + w10 * t1[0].gx + w11 * t1[1].gx;
-            const float gy = w00 * t0[0].gy + w01 * t0[1].gy + w10 * t1[0].gy + w11 * t1[1].gy;
-            // NaN taps propagate through the weights (even zero ones): no sample across holes.
-            if (!std::isnan(im) && !std::isnan(gx) && !std::isnan(gy)) {
-              const float r = im - pl.live_intensity[row + u];
-              const float jx = gx * fx * iz, jy = gy * fy * iz;
-              const float jz = -(jx * px + jy * py) * iz;  // dr/dp = (jx, jy, jz)
-              a << jx, jy, jz, py * jz - pz * jy, pz * jx - px * jz, px * jy - py * jx, r, 0.0f;
-              double wgt = 1.0;
-              cost += w_rgb * Huber(r, huber, &wgt);
-              row_sum.noalias() += (w_rgb * static_cast<float>(wgt) * a) * a.transpose();
-              rgb_sq += static_cast<double>(r) * r;
-              ++acc.n_rgb;
-            }
-          }
+// One image row of the joint cost: the rows of J^T W J / J^T W r into `rows`, statistics and the
+// truncated cost into `acc` (see TrackingCost). Uses IcpRow / PhotometricRow / HuberCost.
+void EvaluateRow(const LevelView& pl, const EvalConstants& k, const TrackerOptions& o, int v,
+                 Eigen::Matrix<float, 8, 8>* rows, Accum* acc) {
+  const float cos_gate = static_cast<float>(std::cos(o.icp_max_angle_deg * kDegToRad));
+  const float w_rgb = o.w_rgb, rgb_huber = o.rgb_huber;
+  Eigen::Matrix<float, 8, 1> a;
+  a[7] = 0.0f;
+  double cost = 0.0;
+  const size_t row = static_cast<size_t>(v) * k.w;
+  for (int u = 0; u < k.w; ++u) {
+    const float* lv = pl.live_vertex + 3 * (row + u);
+    if (std::isnan(lv[2])) continue;
+    const float* ln = pl.live_normal + 3 * (row + u);
+    const bool icp_candidate = !std::isnan(ln[2]);
+    const float inv_sigma = k.robust ? 1.0f / o.noise.SigmaF(lv[2]) : 1.0f;
+    // Truncated cost: what an unmatched candidate costs (a residual at the gate).
+    float icp_cap = 0.0f, rgb_cap = 0.0f, wgt = 1.0f;
+    if (icp_candidate) {
+      ++acc->n_live;
+      const float gate = std::max(o.icp_max_dist_m, o.icp_max_dist_rel * lv[2]);
+      icp_cap = HuberCost(gate * inv_sigma * k.icp_cap_scale, k.icp_huber, &wgt);
+    }
+    if (k.use_rgb) rgb_cap = w_rgb * HuberCost(k.rgb_cap, rgb_huber, &wgt);
+    const Eigen::Vector3f pe = k.R * Eigen::Map<const Eigen::Vector3f>(lv) + k.t;
+    const float p[3] = {pe.x(), pe.y(), pe.z()};
+    float xf = -1.0f, yf = -1.0f;
+    const float* mv = nullptr;
+    const float* mn = nullptr;
+    if (p[2] > 1e-6f) {
+      xf = k.fx * p[0] / p[2] + k.cx;
+      yf = k.fy * p[1] / p[2] + k.cy;
+      // Projective association: the nearest model pixel.
+      const float xn = xf + 0.5f, yn = yf + 0.5f;
+      if (xn >= 0.0f && yn >= 0.0f && xn < k.fw && yn < k.fh) {
+        const size_t mi =
+            3 * (static_cast<size_t>(static_cast<int>(yn)) * k.w + static_cast<int>(xn));
+        if (!std::isnan(pl.model_vertex[mi + 2])) {
+          mv = pl.model_vertex + mi;
+          mn = pl.model_normal + mi;
         }
-        acc.AddRows(row_sum);
-        acc.icp_sq += icp_sq;
-        acc.rgb_sq += rgb_sq;
-        acc.cost += icp_sq + cost;
       }
-      chunk_sums[c] = acc;
-    });
-    Accum total;
-    for (const Accum& a : chunk_sums) total.Add(a);
-    return total;
+    }
+    bool icp_used = false;
+    if (icp_candidate && mv != nullptr && !std::isnan(mn[2])) {
+      const float dx = p[0] - mv[0], dy = p[1] - mv[1], dz = p[2] - mv[2];
+      const float gate = std::max(o.icp_max_dist_m, o.icp_max_dist_rel * lv[2]);
+      const Eigen::Vector3f n_live = k.R * Eigen::Map<const Eigen::Vector3f>(ln);
+      if (dx * dx + dy * dy + dz * dz <= gate * gate &&
+          n_live.dot(Eigen::Map<const Eigen::Vector3f>(mn)) >= cos_gate) {
+        float J[6];
+        const float r = IcpRow<float>(p, mv, mn, J);
+        const float rw = r * inv_sigma;  // whitened by the live point's sigma(z)
+        const float rho = HuberCost(rw, k.icp_huber, &wgt);
+        for (int i = 0; i < 6; ++i) a[i] = J[i] * inv_sigma;
+        a[6] = rw;
+        rows->noalias() += (wgt * a) * a.transpose();
+        cost += std::min(rho, icp_cap);
+        acc->icp_sq += static_cast<double>(r) * r;
+        acc->icp_wsq += static_cast<double>(rw) * rw;
+        ++acc->n_icp;
+        icp_used = true;
+      }
+    }
+    if (icp_candidate && !icp_used) cost += icp_cap;
+    if (!k.use_rgb) continue;
+    bool rgb_used = false;
+    // Photometric row: one bilinear fetch of I, gx, gy (see PhotometricResidual).
+    if (mv != nullptr && std::abs(p[2] - mv[2]) <= o.rgb_max_depth_diff_m && xf >= 0.0f &&
+        yf >= 0.0f && xf <= k.fw - 1.0f && yf <= k.fh - 1.0f) {
+      const int x0 = std::min(static_cast<int>(xf), k.w - 2);
+      const int y0 = std::min(static_cast<int>(yf), k.h - 2);
+      const float ax = xf - static_cast<float>(x0), ay = yf - static_cast<float>(y0);
+      const PhotoTap* t0 = pl.photo.data() + static_cast<size_t>(y0) * k.w + x0;
+      const PhotoTap* t1 = t0 + k.w;
+      const float w00 = (1 - ay) * (1 - ax), w01 = (1 - ay) * ax;
+      const float w10 = ay * (1 - ax), w11 = ay * ax;
+      const float im = w00 * t0[0].i + w01 * t0[1].i + w10 * t1[0].i + w11 * t1[1].i;
+      const float gx = w00 * t0[0].gx + w01 * t0[1].gx + w10 * t1[0].gx + w11 * t1[1].gx;
+      const float gy = w00 * t0[0].gy + w01 * t0[1].gy + w10 * t1[0].gy + w11 * t1[1].gy;
+      // NaN taps propagate through the weights (even zero ones): no sample across holes.
+      if (!std::isnan(im) && !std::isnan(gx) && !std::isnan(gy)) {
+        const float r = im - pl.live_intensity[row + u];
+        float J[6];
+        PhotometricRow<float>(p, gx, gy, k.fx, k.fy, J);
+        for (int i = 0; i < 6; ++i) a[i] = J[i];
+        a[6] = r;
+        const float rho = w_rgb * HuberCost(r, rgb_huber, &wgt);
+        rows->noalias() += (w_rgb * wgt * a) * a.transpose();
+        cost += std::min(rho, rgb_cap);
+        acc->rgb_sq += static_cast<double>(r) * r;
+        ++acc->n_rgb;
+        rgb_used = true;
+      }
+    }
+    if (!rgb_used) cost += rgb_cap;
+  }
+  acc->cost += cost;
+}
+
+// Rows per reduction chunk: fixed, so that the summation order never depends on scheduling.
+constexpr int kChunkRows = 8;
+
+// The joint cost and its normal equations at level `l` and pose T (model <- live). `robust` off:
+// plain, unwhitened least squares (the degeneracy check reads that information).
+Accum EvaluateLevel(const Pyramid& pyr, int l, const geometry::SE3& T, const TrackerOptions& o,
+                    bool robust, std::vector<Accum>* chunk_sums) {
+  const LevelView& pl = pyr.views[l];
+  const geometry::PinholeCamera& cam = pyr.levels[l].camera;
+  EvalConstants k;
+  // Single precision inside the loop: positions to ~1e-7 relative, far below the noise.
+  k.R = T.RotationMatrix().cast<float>();
+  k.t = T.Translation().cast<float>();
+  k.fx = static_cast<float>(cam.fx());
+  k.fy = static_cast<float>(cam.fy());
+  k.cx = static_cast<float>(cam.cx());
+  k.cy = static_cast<float>(cam.cy());
+  k.w = pl.w;
+  k.h = pl.h;
+  k.fw = static_cast<float>(pl.w);
+  k.fh = static_cast<float>(pl.h);
+  k.use_rgb = o.w_rgb > 0.0f;
+  k.robust = robust;
+  k.icp_huber = robust ? o.icp_huber_sigma : 0.0f;  // 0 = plain least squares
+  k.icp_cap_scale = 1.0f;
+  k.rgb_cap = 3.0f * o.rgb_huber;  // an unsampled pixel counts as three Huber thresholds
+  const int chunks = (k.h + kChunkRows - 1) / kChunkRows;
+  chunk_sums->assign(chunks, Accum{});
+  // Each chunk sums its own rows; the chunk sums are added in order below (deterministic).
+  tbb::parallel_for(0, chunks, [&](int c) {
+    Accum acc;
+    // Rank-one updates of [J r 0]^T [J r 0] in single precision (vectorised), summed over one
+    // image row at a time and then added in double.
+    Eigen::Matrix<float, 8, 8> row_sum;
+    for (int v = c * kChunkRows; v < std::min(k.h, (c + 1) * kChunkRows); ++v) {
+      row_sum.setZero();
+      EvaluateRow(pl, k, o, v, &row_sum, &acc);
+      acc.AddRows(row_sum);
+    }
+    (*chunk_sums)[c] = acc;
+  });
+  Accum total;
+  for (const Accum& a : *chunk_sums) total.Add(a);
+  return total;
+}
+
+// Rotation-only photometric alignment at the coarsest level, treating points as at infinity
+// (the homography K R K^-1), against the model's predicted intensity; returns the new rotation.
+geometry::SO3 RotationPrealign(const Level& lv, const geometry::SO3& start,
+                               const TrackerOptions& o) {
+  const geometry::PinholeCamera& cam = lv.camera;
+  auto rot_eval = [&](const geometry::SO3& Rot, Eigen::Matrix3d* Hr, Eigen::Vector3d* gr) {
+    double cost = 0.0;
+    int n = 0;
+    Hr->setZero();
+    gr->setZero();
+    const geometry::SE3 Tr(Rot, geometry::Vec3::Zero());
+    Vec6 J;
+    for (int v = 0; v < cam.height(); ++v) {
+      for (int u = 0; u < cam.width(); ++u) {
+        const Eigen::Vector3d d((u - cam.cx()) / cam.fx(), (v - cam.cy()) / cam.fy(), 1.0);
+        double r = 0.0;
+        if (!PhotometricResidual(Tr, d, lv.live_intensity.at<float>(v, u), lv.model_intensity,
+                                 lv.model_gx, lv.model_gy, cam, &r, &J)) {
+          continue;
+        }
+        double wgt = 1.0;
+        cost += HuberCost(r, static_cast<double>(o.rgb_huber), &wgt);
+        const Eigen::Vector3d Jw = J.tail<3>();
+        *Hr += wgt * Jw * Jw.transpose();
+        *gr += wgt * Jw * r;
+        ++n;
+      }
+    }
+    return n > 0 ? cost / n : std::numeric_limits<double>::infinity();
+  };
+  geometry::SO3 Rot = start;
+  Eigen::Matrix3d Hr;
+  Eigen::Vector3d gr;
+  double cost = rot_eval(Rot, &Hr, &gr);
+  for (int it = 0; it < 10 && std::isfinite(cost); ++it) {
+    const Eigen::Vector3d dw = Hr.ldlt().solve(-gr);
+    if (!dw.allFinite()) break;
+    const geometry::SO3 cand = geometry::SO3::Exp(dw) * Rot;
+    Eigen::Matrix3d Hc;
+    Eigen::Vector3d gc;
+    const double c = rot_eval(cand, &Hc, &gc);
+    if (!(c < cost)) break;  // revert: keep the last better rotation
+    Rot = cand;
+    cost = c;
+    Hr = Hc;
+    gr = gc;
+  }
+  return Rot;
+}
+
+// Fills the result's statistics and failure from the final evaluation.
+void Judge(const TrackerOptions& o, const Accum& final_acc, const Mat6& H_plain, bool ldlt_ok,
+           const geometry::SE3& jump, const geometry::SE3& T_world_cam, int min_inliers,
+           TrackingResult* result) {
+  result->icp_inliers = final_acc.n_icp;
+  result->rgb_inliers = final_acc.n_rgb;
+  result->live_points = final_acc.n_live;
+  result->cost = final_acc.cost;
+  result->icp_rms = final_acc.n_icp > 0 ? std::sqrt(final_acc.icp_sq / final_acc.n_icp) : 0.0;
+  result->icp_rms_sigma =
+      final_acc.n_icp > 0 ? std::sqrt(final_acc.icp_wsq / final_acc.n_icp) : 0.0;
+  result->rgb_rms = final_acc.n_rgb > 0 ? std::sqrt(final_acc.rgb_sq / final_acc.n_rgb) : 0.0;
+  const Mat6 cov = H_plain.ldlt().solve(Mat6::Identity());
+  result->max_cov_diag =
+      cov.allFinite() ? cov.diagonal().maxCoeff() : std::numeric_limits<double>::infinity();
+  const double share =
+      final_acc.n_live > 0 ? static_cast<double>(final_acc.n_icp) / final_acc.n_live : 0.0;
+  if (final_acc.n_icp < std::max(min_inliers, 6)) {
+    result->why = TrackingFailure::kFewInliers;
+    result->failure = "too few ICP inliers (" + std::to_string(final_acc.n_icp) + " < " +
+                      std::to_string(min_inliers) + ")";
+  } else if (share < o.min_inlier_share) {
+    result->why = TrackingFailure::kFewInliers;
+    result->failure = "ICP inlier share too small (" + std::to_string(share) + ")";
+  } else if (!(result->icp_rms_sigma <= o.max_icp_rms_sigma)) {
+    result->why = TrackingFailure::kLargeResidual;
+    result->failure =
+        "ICP RMS residual too large (" + std::to_string(result->icp_rms_sigma) + " sigma)";
+  } else if (!(result->max_cov_diag <= o.max_cov_diag) || !ldlt_ok) {
+    result->why = TrackingFailure::kPoorlyConstrained;
+    result->failure =
+        "pose poorly constrained (covariance " + std::to_string(result->max_cov_diag) + ")";
+  } else if (!(jump.Translation().norm() <= o.max_translation_jump_m) ||
+             !(jump.Rotation().AngleRad() <= o.max_rotation_jump_deg * kDegToRad)) {
+    result->why = TrackingFailure::kJump;
+    result->failure = "pose jumped too far from the initial guess";
+  } else if (!T_world_cam.Matrix().allFinite()) {
+    result->why = TrackingFailure::kNonFinite;
+    result->failure = "non-finite pose";
+  } else if (o.require_lower_cost && !(result->cost <= result->cost_init)) {
+    result->why = TrackingFailure::kCostNotLower;
+    result->failure = "the alignment did not lower the cost of the initial pose";
+  }
+}
+
+}  // namespace
+
+FrameToModelTracker::FrameToModelTracker(TrackerOptions options) : options_(options) {
+  options_.Check();
+}
+
+TrackingCost FrameToModelTracker::Evaluate(const InputFrame& live, const ModelPrediction& model,
+                                           const geometry::SE3& T_world_model,
+                                           const geometry::SE3& T_world_cam,
+                                           const geometry::PinholeCamera& camera) const {
+  const int W = camera.width(), H = camera.height();
+  if (live.depth.cols != W || live.depth.rows != H || model.width != W || model.height != H) {
+    throw std::invalid_argument(
+        "FrameToModelTracker::Evaluate: frame, model and camera sizes differ");
+  }
+  Pyramid pyr;
+  BuildPyramid(live, model, camera, options_, 1, &pyr);
+  std::vector<Accum> scratch;
+  const Accum acc = EvaluateLevel(pyr, 0, T_world_model.Inverse() * T_world_cam, options_,
+                                  /*robust=*/true, &scratch);
+  TrackingCost out;
+  out.cost = acc.cost;
+  out.gradient = acc.Gradient();
+  out.hessian = acc.Hessian();
+  out.icp_inliers = acc.n_icp;
+  out.rgb_inliers = acc.n_rgb;
+  out.live_points = acc.n_live;
+  return out;
+}
+
+TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPrediction& model,
+                                          const geometry::SE3& T_world_model,
+                                          const geometry::SE3& T_world_init,
+                                          const geometry::PinholeCamera& camera) const {
+  const TrackerOptions& o = options_;
+  TrackingResult result;
+  result.T_world_cam = T_world_init;
+  const int W = camera.width(), H = camera.height();
+  if (live.depth.cols != W || live.depth.rows != H || model.width != W || model.height != H) {
+    result.why = TrackingFailure::kBadInput;
+    result.failure = "frame, model and camera sizes differ";
+    return result;
+  }
+  const int min_inliers = static_cast<int>(o.min_inlier_fraction * W * H);
+  if (static_cast<int>(live.valid_pixels) < std::max(min_inliers, 6)) {
+    result.why = TrackingFailure::kBadInput;
+    result.failure = "too few valid depth pixels (" + std::to_string(live.valid_pixels) + ")";
+    return result;
+  }
+  const size_t model_pixels = model.ValidPixels();
+  if (static_cast<int>(model_pixels) < std::max(min_inliers, 6)) {
+    result.why = TrackingFailure::kSparseModel;
+    result.failure = "model prediction too sparse (" + std::to_string(model_pixels) + " pixels)";
+    return result;
+  }
+  Pyramid pyr;
+  BuildPyramid(live, model, camera, o, kLevels, &pyr);
+  std::vector<Accum> scratch;
+  auto evaluate = [&](int l, const geometry::SE3& T, bool robust = true) {
+    return EvaluateLevel(pyr, l, T, o, robust, &scratch);
   };
 
   const geometry::SE3 T_model_init = T_world_model.Inverse() * T_world_init;
   geometry::SE3 T = T_model_init;
-
+  if (o.require_lower_cost) result.cost_init = evaluate(0, T_model_init).cost;
   if (o.rotation_prealign && o.w_rgb > 0.0f) {
-    // Rotation-only photometric alignment at the coarsest level, treating points as at infinity
-    // (the homography K R K^-1), against the model's predicted intensity.
-    const Level& lv = levels[kLevels - 1];
-    const geometry::PinholeCamera& cam = lv.camera;
-    auto rot_eval = [&](const geometry::SO3& Rot, Eigen::Matrix3d* Hr, Eigen::Vector3d* gr) {
-      double cost = 0.0;
-      int n = 0;
-      Hr->setZero();
-      gr->setZero();
-      const geometry::SE3 Tr(Rot, geometry::Vec3::Zero());
-      Vec6 J;
-      for (int v = 0; v < cam.height(); ++v) {
-        for (int u = 0; u < cam.width(); ++u) {
-          const Eigen::Vector3d d((u - cam.cx()) / cam.fx(), (v - cam.cy()) / cam.fy(), 1.0);
-          double r = 0.0;
-          if (!PhotometricResidual(Tr, d, lv.live_intensity.at<float>(v, u), lv.model_intensity,
-                                   lv.model_gx, lv.model_gy, cam, &r, &J)) {
-            continue;
-          }
-          double wgt = 1.0;
-          cost += Huber(r, o.rgb_huber, &wgt);
-          const Eigen::Vector3d Jw = J.tail<3>();
-          *Hr += wgt * Jw * Jw.transpose();
-          *gr += wgt * Jw * r;
-          ++n;
-        }
-      }
-      return n > 0 ? cost / n : std::numeric_limits<double>::infinity();
-    };
-    geometry::SO3 Rot = T.Rotation();
-    Eigen::Matrix3d Hr;
-    Eigen::Vector3d gr;
-    double cost = rot_eval(Rot, &Hr, &gr);
-    for (int it = 0; it < 10 && std::isfinite(cost); ++it) {
-      const Eigen::Vector3d dw = Hr.ldlt().solve(-gr);
-      if (!dw.allFinite()) break;
-      const geometry::SO3 cand = geometry::SO3::Exp(dw) * Rot;
-      Eigen::Matrix3d Hc;
-      Eigen::Vector3d gc;
-      const double c = rot_eval(cand, &Hc, &gc);
-      if (!(c < cost)) break;  // revert: keep the last better rotation
-      Rot = cand;
-      cost = c;
-      Hr = Hc;
-      gr = gc;
-    }
-    T = geometry::SE3(Rot, T.Translation());
+    T = geometry::SE3(RotationPrealign(pyr.levels[kLevels - 1], T.Rotation(), o), T.Translation());
   }
 
-  // A step below convergence_eps ends the level; at level 0 its evaluation (at the pose before
-  // that tiny step) then also serves the failure checks instead of one more full evaluation.
+  // A step below convergence_eps ends the level; at level 0 it is not taken, so that evaluation
+  // (at the final pose) also serves the failure checks instead of one more full evaluation.
   Accum final_acc;
   bool have_final = false;
   for (int l = kLevels - 1; l >= 0; --l) {
@@ -529,49 +680,25 @@ TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPre
       if (acc.n_icp + acc.n_rgb < 6) break;
       const Vec6 xi = acc.Hessian().ldlt().solve(-acc.Gradient());
       if (!xi.allFinite()) break;
-      T = geometry::SE3::Exp(xi) * T;
-      ++result.iterations;
-      if (xi.norm() < o.convergence_eps) {
-        if (l == 0) {
-          final_acc = acc;
-          have_final = true;
-        }
+      if (l == 0 && xi.norm() < o.convergence_eps) {
+        final_acc = acc;
+        have_final = true;
         break;
       }
+      T = geometry::SE3::Exp(xi) * T;
+      ++result.iterations;
+      if (xi.norm() < o.convergence_eps) break;
     }
   }
-
   if (!have_final) final_acc = evaluate(0, T);
-  result.icp_inliers = final_acc.n_icp;
-  result.rgb_inliers = final_acc.n_rgb;
-  result.icp_rms = final_acc.n_icp > 0 ? std::sqrt(final_acc.icp_sq / final_acc.n_icp) : 0.0;
-  result.rgb_rms = final_acc.n_rgb > 0 ? std::sqrt(final_acc.rgb_sq / final_acc.n_rgb) : 0.0;
   // The degeneracy check asks how well the geometry pins the pose down, so it uses the plain
   // least-squares information: Huber weights shrink it with the residuals (with a 4 mm threshold
   // on 7-Scenes the weighted covariance crossed max_cov_diag and tracking was lost for good).
-  const Mat6 H_final =
-      o.icp_huber_m > 0.0f ? evaluate(0, T, /*robust=*/false).Hessian() : final_acc.Hessian();
-  Eigen::LDLT<Mat6> ldlt(H_final);
-  const Mat6 cov = ldlt.solve(Mat6::Identity());
-  result.max_cov_diag =
-      cov.allFinite() ? cov.diagonal().maxCoeff() : std::numeric_limits<double>::infinity();
-  const geometry::SE3 jump = T_model_init.Inverse() * T;
+  const Mat6 H_plain = evaluate(0, T, /*robust=*/false).Hessian();
+  const bool ldlt_ok = Eigen::LDLT<Mat6>(H_plain).info() == Eigen::Success;
   const geometry::SE3 T_world_cam = T_world_model * T;
-
-  if (final_acc.n_icp < std::max(min_inliers, 6)) {
-    result.failure = "too few ICP inliers (" + std::to_string(final_acc.n_icp) + " < " +
-                     std::to_string(min_inliers) + ")";
-  } else if (!(result.icp_rms <= o.max_icp_rms_m)) {
-    result.failure = "ICP RMS residual too large (" + std::to_string(result.icp_rms) + " m)";
-  } else if (!(result.max_cov_diag <= o.max_cov_diag) || ldlt.info() != Eigen::Success) {
-    result.failure =
-        "pose poorly constrained (covariance " + std::to_string(result.max_cov_diag) + ")";
-  } else if (!(jump.Translation().norm() <= o.max_translation_jump_m) ||
-             !(jump.Rotation().AngleRad() <= o.max_rotation_jump_deg * kDegToRad)) {
-    result.failure = "pose jumped too far from the initial guess";
-  } else if (!T_world_cam.Matrix().allFinite()) {
-    result.failure = "non-finite pose";
-  }
+  Judge(o, final_acc, H_plain, ldlt_ok, T_model_init.Inverse() * T, T_world_cam, min_inliers,
+        &result);
   result.ok = result.failure.empty();
   if (result.ok) result.T_world_cam = T_world_cam;
   return result;

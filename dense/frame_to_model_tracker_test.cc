@@ -1,10 +1,10 @@
 #include "dense/frame_to_model_tracker.h"
 
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <cstdio>
 #include <limits>
-
-#include <gtest/gtest.h>
 
 #include "dense/test_scene.h"
 
@@ -61,8 +61,7 @@ TEST(Tracker, PhotometricJacobianMatchesNumeric) {
     EXPECT_NEAR(J[k], numeric, 0.01 * std::abs(numeric) + 1e-4) << k;
   }
   // Outside the image: no residual.
-  EXPECT_FALSE(PhotometricResidual(SE3(), Eigen::Vector3d(10, 0, 1), 0.4, I, gx, gy, cam, &r,
-                                   &J));
+  EXPECT_FALSE(PhotometricResidual(SE3(), Eigen::Vector3d(10, 0, 1), 0.4, I, gx, gy, cam, &r, &J));
 }
 
 TEST(Tracker, OptionsCheck) {
@@ -109,8 +108,8 @@ TEST_F(TrackerScene, RecoversAKnownSmallMotion) {
   EXPECT_GT(res.icp_inliers, 320 * 240 / 2);
   EXPECT_LT(res.icp_rms, 0.005);
   std::printf("tracking error: %.4f mm, %.5f deg; icp rms %.5f m, %d icp / %d rgb rows\n",
-              1e3 * err.Translation().norm(), err.Rotation().AngleRad() * 180 / M_PI,
-              res.icp_rms, res.icp_inliers, res.rgb_inliers);
+              1e3 * err.Translation().norm(), err.Rotation().AngleRad() * 180 / M_PI, res.icp_rms,
+              res.icp_inliers, res.rgb_inliers);
 }
 
 TEST_F(TrackerScene, RotationPrealignmentAlsoConverges) {
@@ -141,6 +140,73 @@ TEST_F(TrackerScene, InvalidDepthIsReportedAsFailure) {
   cv::Mat wrong(depth.size(), CV_32F, cv::Scalar(0.5f));
   res = tracker.Track(Preprocess(bgr, wrong, cam_, {}), model_, T0_, T0_, cam_);
   EXPECT_FALSE(res.ok);
+}
+
+// The Gauss-Newton normal equations Track solves are those of the cost it reports: the gradient
+// matches central differences of Evaluate's cost (which runs the production rows), and the
+// Gauss-Newton step lowers that cost.
+TEST_F(TrackerScene, GaussNewtonStepsFollowTheCost) {
+  const SE3 motion(SO3::Exp(Vec3(0.004, -0.006, 0.003)), Vec3(0.01, -0.004, 0.012));
+  cv::Mat depth, bgr;
+  room_.Render(cam_, T0_ * motion, &depth, &bgr);
+  const InputFrame f = Preprocess(bgr, depth, cam_, {});
+  TrackerOptions o;
+  o.w_rgb = 0.1f;
+  o.require_lower_cost = true;  // Track then reports the cost at its initial pose too
+  const FrameToModelTracker tracker(o);
+  // Left increments in the model camera frame (see IcpResidual).
+  auto moved = [&](const Vec6& xi) { return T0_ * SE3::Exp(xi); };
+  const TrackingCost at = tracker.Evaluate(f, model_, T0_, moved(Vec6::Zero()), cam_);
+  ASSERT_GT(at.icp_inliers, 320 * 240 / 2);
+  ASSERT_GT(at.rgb_inliers, 320 * 240 / 2);
+  EXPECT_EQ(at.live_points, static_cast<int>(f.valid_pixels));  // every ICP candidate counts
+  const double eps = 1e-5;
+  for (int k = 0; k < 6; ++k) {
+    Vec6 d = Vec6::Zero();
+    d[k] = eps;
+    const double numeric = (tracker.Evaluate(f, model_, T0_, moved(d), cam_).cost -
+                            tracker.Evaluate(f, model_, T0_, moved(-d), cam_).cost) /
+                           (2 * eps);
+    EXPECT_NEAR(2.0 * at.gradient[k], numeric, 0.03 * std::abs(numeric) + 0.02 * at.gradient.norm())
+        << k;
+  }
+  const Vec6 step = at.hessian.ldlt().solve(-at.gradient);
+  const TrackingCost after = tracker.Evaluate(f, model_, T0_, moved(step), cam_);
+  EXPECT_LT(after.cost, 0.5 * at.cost);
+  // Track starts where Evaluate did and reports both costs.
+  const TrackingResult r = tracker.Track(f, model_, T0_, T0_, cam_);
+  ASSERT_TRUE(r.ok) << r.failure;
+  EXPECT_NEAR(r.cost_init, at.cost, 1e-6 * at.cost);
+  EXPECT_LT(r.cost, 0.5 * r.cost_init);
+}
+
+// Whitened rows: with a relative noise model the Huber threshold and the RMS gate read in
+// standard deviations, so the same far-field misfit passes a coarse source and fails a fine one.
+TEST_F(TrackerScene, GatesReadWhitenedResiduals) {
+  cv::Mat depth, bgr;
+  room_.Render(cam_, T0_, &depth, &bgr);
+  cv::Mat noisy = depth.clone();
+  // A smooth 2 % ripple, as a network's depth might have.
+  for (int v = 0; v < noisy.rows; ++v) {
+    for (int u = 0; u < noisy.cols; ++u) {
+      noisy.at<float>(v, u) *= 1.0f + 0.02f * std::sin(0.02f * u) * std::cos(0.03f * v);
+    }
+  }
+  const InputFrame f = Preprocess(bgr, noisy, cam_, {});
+  TrackerOptions coarse;
+  coarse.w_rgb = 0.0f;
+  coarse.noise = io::DepthNoiseModel::Relative(0.03);
+  coarse.max_icp_rms_sigma = 2.0f;
+  coarse.max_translation_jump_m = 1.0f;
+  const TrackingResult ok = FrameToModelTracker(coarse).Track(f, model_, T0_, T0_, cam_);
+  EXPECT_TRUE(ok.ok) << ok.failure;
+  EXPECT_LT(ok.icp_rms_sigma, 1.0);
+  TrackerOptions fine = coarse;
+  fine.noise = io::DepthNoiseModel::Relative(0.001);
+  const TrackingResult bad = FrameToModelTracker(fine).Track(f, model_, T0_, T0_, cam_);
+  EXPECT_FALSE(bad.ok);
+  EXPECT_EQ(bad.why, TrackingFailure::kLargeResidual) << bad.failure;
+  EXPECT_GT(bad.icp_rms_sigma, 2.0);
 }
 
 }  // namespace

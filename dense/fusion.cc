@@ -1,13 +1,13 @@
 #include "dense/fusion.h"
 
+#include <tbb/parallel_for.h>
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <opencv2/imgproc.hpp>
 #include <stdexcept>
 #include <string>
-
-#include <opencv2/imgproc.hpp>
-#include <tbb/parallel_for.h>
 
 namespace hsdslam::dense {
 namespace {
@@ -28,9 +28,14 @@ struct RowResult {
   std::vector<std::pair<SurfelHandle, SurfelHandle>> redundant;
 };
 
-// Folds `b` into `a` like a measurement with b's confidence; a keeps its creation time.
-void MergeInto(Surfel& a, const Surfel& b) {
-  const float c = a.confidence, w = b.confidence, sum = c + w;
+// Information of a surfel for the averages; an unknown one (0) counts as one measurement.
+float InfoOf(const Surfel& s, float sigma) {
+  return s.info > 0.0f ? s.info : s.confidence / (sigma * sigma);
+}
+
+// Folds `b` into `a` like a measurement with b's information; a keeps its creation time.
+void MergeInto(Surfel& a, const Surfel& b, const io::DepthNoiseModel& noise) {
+  const float c = InfoOf(a, noise.SigmaF(0.0f)), w = InfoOf(b, noise.SigmaF(0.0f)), sum = c + w;
   if (!(sum > 0.0f)) return;
   a.position = (c * a.position + w * b.position) / sum;
   const Eigen::Vector3f n = c * a.normal + w * b.normal;
@@ -40,9 +45,17 @@ void MergeInto(Surfel& a, const Surfel& b) {
     a.color[k] = static_cast<uint8_t>(
         std::clamp((c * a.color[k] + w * b.color[k]) / sum + 0.5f, 0.0f, 255.0f));
   }
-  a.confidence = sum;
+  a.info = sum;
+  a.confidence += b.confidence;
   a.t = std::max(a.t, b.t);
   a.t0 = std::min(a.t0, b.t0);
+}
+
+// The gate of a surfel against a measurement of standard deviation sigma: gate_sigmas standard
+// deviations of their difference, at least `floor`.
+float Gate(const Surfel& s, float sigma, float floor, const FusionOptions& o) {
+  const float var_s = s.info > 0.0f ? 1.0f / s.info : sigma * sigma;
+  return std::max(floor, o.gate_sigmas * std::sqrt(var_s + sigma * sigma));
 }
 
 }  // namespace
@@ -61,8 +74,12 @@ void PreprocessOptions::Check() const {
 }
 
 void FusionOptions::Check() const {
-  if (!(association_dist_m > 0.0f) || association_dist_rel < 0.0f) {
-    throw std::invalid_argument("FusionOptions: association_dist_m > 0 and _rel >= 0 required");
+  noise.Check();
+  if (!(association_dist_m > 0.0f)) {
+    throw std::invalid_argument("FusionOptions: association_dist_m must be positive");
+  }
+  if (!(gate_sigmas > 0.0f)) {
+    throw std::invalid_argument("FusionOptions: gate_sigmas must be positive");
   }
   if (!(association_angle_rad > 0.0f) || association_angle_rad > 3.1416f) {
     throw std::invalid_argument("FusionOptions: association_angle_rad must be in (0, pi]");
@@ -76,8 +93,8 @@ void FusionOptions::Check() const {
   if (unstable_timeout < 1) {
     throw std::invalid_argument("FusionOptions: unstable_timeout must be >= 1 frame");
   }
-  if (!(free_space_margin_m > 0.0f) || free_space_margin_rel < 0.0f) {
-    throw std::invalid_argument("FusionOptions: free_space_margin_m > 0 and _rel >= 0 required");
+  if (!(free_space_margin_m > 0.0f)) {
+    throw std::invalid_argument("FusionOptions: free_space_margin_m must be positive");
   }
   if (!(redundant_dist_factor >= 0.0f && redundant_dist_factor <= 2.0f) ||
       !(redundant_angle_rad > 0.0f && redundant_angle_rad < 1.5708f)) {
@@ -241,17 +258,20 @@ FusionStats Fuse(SurfelMap& map, const InputFrame& frame, const ModelPrediction&
       const bool measured = d > 0.0f && !std::isnan(nm[2]);
       const float ray_x = (u - cx) / fx;
       const float ray_len = std::sqrt(1.0f + ray_x * ray_x + ray_y * ray_y);
-      const float gate = std::max(options.association_dist_m, options.association_dist_rel * d);
+      const float sigma = options.noise.SigmaF(d);
       const SurfelHandle h = index_map.IndexAt(u, v);
       if (h != kNoSurfel && measured) {
         // A surfel merges with the one pixel its centre projects into (half-open cells: never
-        // two pixels, so the parallel merge below touches each surfel once).
+        // two pixels, so the parallel merge below touches each surfel once). The distance is
+        // taken along this pixel's ray to the surfel's disc.
         const Surfel& s = map.Get(h);
         const Eigen::Vector3f p = R_cw * s.position + t_cw;
         const float xc = fx * p.x() / p.z() + cx, yc = fy * p.y() / p.z() + cy;
         const float fu = static_cast<float>(u), fv = static_cast<float>(v);
+        const float z_disc = index_map.vertex.at<cv::Vec3f>(v, u)[2];
         if (p.z() > 0.0f && xc >= fu - 0.5f && xc < fu + 0.5f && yc >= fv - 0.5f &&
-            yc < fv + 0.5f && std::abs(p.z() - d) * ray_len < gate &&
+            yc < fv + 0.5f &&
+            std::abs(z_disc - d) * ray_len < Gate(s, sigma, options.association_dist_m, options) &&
             (R_cw * s.normal).dot(ToEigen(nm)) > cos_gate) {
           rr.merges.push_back({h, u, v});
         }
@@ -259,13 +279,13 @@ FusionStats Fuse(SurfelMap& map, const InputFrame& frame, const ModelPrediction&
       if (!measured || u % stride != phase || v % stride != phase) continue;
       bool add = true;
       if (h != kNoSurfel) {
+        const Surfel& s = map.Get(h);
         const float z_model = index_map.vertex.at<cv::Vec3f>(v, u)[2];
-        const float diff = d - z_model;
-        if (std::abs(diff) * ray_len < gate) {
+        const float diff = (d - z_model) * ray_len;
+        if (std::abs(diff) < Gate(s, sigma, options.association_dist_m, options)) {
           add = false;  // the surface is already modelled here
-        } else if (diff >
-                       std::max(options.free_space_margin_m, options.free_space_margin_rel * d) &&
-                   !map.IsStable(map.Get(h))) {
+        } else if (diff > Gate(s, sigma, options.free_space_margin_m, options) &&
+                   !map.IsStable(s)) {
           rr.free_space.push_back(h);  // seen through: the surfel lies in free space
         }
       }
@@ -276,6 +296,7 @@ FusionStats Fuse(SurfelMap& map, const InputFrame& frame, const ModelPrediction&
       s.radius = SurfelRadius(frame.depth_filtered.at<float>(v, u), nm[2], focal);
       s.confidence =
           MeasurementConfidence(static_cast<float>(u), static_cast<float>(v), camera, options);
+      s.info = s.confidence / (sigma * sigma);
       const cv::Vec3b& bgr = frame.color.at<cv::Vec3b>(v, u);
       s.color = {bgr[2], bgr[1], bgr[0]};
       s.t = s.t0 = now;
@@ -293,20 +314,25 @@ FusionStats Fuse(SurfelMap& map, const InputFrame& frame, const ModelPrediction&
     const float alpha =
         MeasurementConfidence(static_cast<float>(m.u), static_cast<float>(m.v), camera, options);
     const float r_new = SurfelRadius(frame.depth_filtered.at<float>(m.v, m.u), nm[2], focal);
+    const float d = frame.depth.at<float>(m.v, m.u);
+    const float sigma = options.noise.SigmaF(d);
+    const float w_new = alpha / (sigma * sigma);  // inverse-variance weight of the measurement
+    const float w_old = InfoOf(s, sigma);
     if (r_new < 1.5f * s.radius) {
-      const float c = s.confidence, wsum = c + alpha;
+      const float wsum = w_old + w_new;
       const Eigen::Vector3f p_new = R_wc * ToEigen(frame.vertex.at<cv::Vec3f>(m.v, m.u)) + t_wc;
       const Eigen::Vector3f n_new = R_wc * ToEigen(nm);
-      s.position = (c * s.position + alpha * p_new) / wsum;
-      const Eigen::Vector3f n = c * s.normal + alpha * n_new;
+      s.position = (w_old * s.position + w_new * p_new) / wsum;
+      const Eigen::Vector3f n = w_old * s.normal + w_new * n_new;
       if (n.norm() > 1e-6f) s.normal = n.normalized();
-      s.radius = (c * s.radius + alpha * r_new) / wsum;
+      s.radius = (w_old * s.radius + w_new * r_new) / wsum;
       const cv::Vec3b& bgr = frame.color.at<cv::Vec3b>(m.v, m.u);
       for (int k = 0; k < 3; ++k) {
         s.color[k] = static_cast<uint8_t>(
-            std::clamp((c * s.color[k] + alpha * bgr[2 - k]) / wsum + 0.5f, 0.0f, 255.0f));
+            std::clamp((w_old * s.color[k] + w_new * bgr[2 - k]) / wsum + 0.5f, 0.0f, 255.0f));
       }
     }
+    s.info = w_old + w_new;
     s.confidence += alpha;
     s.t = now;
   });
@@ -366,7 +392,7 @@ FusionStats Fuse(SurfelMap& map, const InputFrame& frame, const ModelPrediction&
                             : sa.t0 != sb.t0               ? sa.t0 < sb.t0
                                                            : a < b;
         const SurfelHandle keep = keep_a ? a : b, drop = keep_a ? b : a;
-        MergeInto(map.Mutable(keep), map.Get(drop));
+        MergeInto(map.Mutable(keep), map.Get(drop), options.noise);
         map.NoteUpdated(keep);
         redundant_victims.push_back(drop);
         redundant_keepers.push_back(keep);

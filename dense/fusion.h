@@ -8,6 +8,7 @@
 #include "dense/surfel_map.h"
 #include "geometry/pinhole_camera.h"
 #include "geometry/se3.h"
+#include "io/depth_noise.h"
 
 namespace hsdslam::dense {
 
@@ -47,9 +48,14 @@ void ComputeVertexNormalMaps(const cv::Mat& depth, const geometry::PinholeCamera
                              cv::Mat* vertex, cv::Mat* normal);
 
 struct FusionOptions {
-  // Association gate |z_model - z| along the ray: max(abs, rel * z) (outdoor depth is coarse).
+  // The depth source's noise, sigma(z). Gates are gate_sigmas standard deviations of the
+  // difference between a surfel and a measurement (sqrt(1/info + sigma(z)^2)), and never tighter
+  // than the metric floors below; averages weight each measurement by alpha / sigma(z)^2.
+  io::DepthNoiseModel noise = io::DepthNoiseModel::Relative(0.01);
+  float gate_sigmas = 3.0f;
+  // Association gate |z_model - z| along the ray (floor, metres). z_model is where the ray meets
+  // the surfel's disc (the index map), so slanted surfaces (the road) do not need a wider gate.
   float association_dist_m = 0.05f;
-  float association_dist_rel = 0.02f;
   float association_angle_rad = 0.5f;
   // Gaussian radial confidence weight exp(-gamma^2 / (2 sigma^2)), gamma = pixel distance from
   // the principal point / normaliser; normaliser <= 0 means half the image diagonal (EF: 400 px
@@ -59,9 +65,9 @@ struct FusionOptions {
   // New surfels only on every stride-th pixel in x and y, the phase alternating per frame (EF: 2).
   int new_surfel_stride = 2;
   int unstable_timeout = 20;
-  // Free space: a measurement this far behind an unstable surfel removes that surfel.
+  // Free space: a measurement this far behind an unstable surfel (more than the gate, and more
+  // than this floor) removes that surfel.
   float free_space_margin_m = 0.05f;
-  float free_space_margin_rel = 0.02f;
   // Redundant surfels: two that win neighbouring pixels of the index map, lie closer than this
   // fraction of the smaller radius and have normals within redundant_angle_rad are merged into
   // one (confidence-weighted, as a measurement would be). 0 = off.

@@ -1,12 +1,12 @@
 #include "dense/fusion.h"
 
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <limits>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "dense/test_scene.h"
 
@@ -116,6 +116,7 @@ TEST(Fusion, RedundantTwinsAreMergedOnlyWhenEnabled) {
   base.ForEach([&](const Surfel& s) {
     Surfel a = s;
     a.confidence = 20.0f;
+    a.info = 0.0f;  // unknown: weighs as its confidence in measurements
     doubled.Add(a);
     a.position += 0.45f * s.radius * s.normal.unitOrthogonal();
     a.confidence = 15.0f;
@@ -151,6 +152,66 @@ TEST(Fusion, RedundantTwinsAreMergedOnlyWhenEnabled) {
   const FusionStats st2 = Fuse(again, f1, Predict(again, cam, T1, 1, {}), cam, T1, 1, fo);
   EXPECT_EQ(st2.merged_redundant, st.merged_redundant);
   EXPECT_EQ(again.size(), cleaned.size());
+}
+
+// A wall at 10 m seen twice, the second time 0.4 m farther (a network-like depth error): with a
+// relative noise of 5 % the two measurements are the same surface (gate 3 sigma of their
+// difference, about 2 m) and merge; with 0.1 % noise (gate: the 5 cm floor) they do not.
+TEST(Fusion, NoiseModelSizesTheAssociationGate) {
+  const geometry::PinholeCamera cam(40, 30, 40, 40, 19.5, 14.5);
+  const cv::Mat gray(30, 40, CV_8U, cv::Scalar(100));
+  auto run = [&](double k) {
+    SurfelMap map;
+    FusionOptions fo;
+    fo.noise = io::DepthNoiseModel::Relative(k);
+    fo.new_surfel_stride = 1;
+    fo.redundant_dist_factor = 0.0f;
+    PreprocessOptions pre;
+    pre.bilateral_radius = 0;
+    const geometry::SE3 T;
+    Fuse(map, Preprocess(gray, cv::Mat(30, 40, CV_32F, cv::Scalar(10.0f)), cam, pre),
+         Predict(map, cam, T, 0, {}), cam, T, 0, fo);
+    const size_t first = map.size();
+    const FusionStats st =
+        Fuse(map, Preprocess(gray, cv::Mat(30, 40, CV_32F, cv::Scalar(10.4f)), cam, pre),
+             Predict(map, cam, T, 1, {}), cam, T, 1, fo);
+    return std::pair<size_t, FusionStats>(first, st);
+  };
+  const auto [n_wide, wide] = run(0.05);
+  EXPECT_GT(wide.merged, n_wide / 2);
+  EXPECT_LT(wide.added, n_wide / 10);
+  const auto [n_tight, tight] = run(0.001);
+  EXPECT_EQ(tight.merged, 0u);
+  EXPECT_GT(tight.added + tight.removed_free_space, n_tight / 2);
+}
+
+// Averages weight each measurement by alpha / sigma(z)^2: a wall measured at 4.0 m and then at
+// 4.2 m with 5 % relative noise fuses to the inverse-variance mean, nearer 4.0 m than 4.1 m.
+TEST(Fusion, AveragesWeightMeasurementsByTheirInformation) {
+  const geometry::PinholeCamera cam(40, 30, 40, 40, 19.5, 14.5);
+  const cv::Mat gray(30, 40, CV_8U, cv::Scalar(100));
+  SurfelMap map;
+  FusionOptions fo;
+  fo.noise = io::DepthNoiseModel::Relative(0.05);
+  fo.new_surfel_stride = 1;
+  fo.redundant_dist_factor = 0.0f;
+  PreprocessOptions pre;
+  pre.bilateral_radius = 0;
+  const geometry::SE3 T;
+  Fuse(map, Preprocess(gray, cv::Mat(30, 40, CV_32F, cv::Scalar(4.0f)), cam, pre),
+       Predict(map, cam, T, 0, {}), cam, T, 0, fo);
+  Fuse(map, Preprocess(gray, cv::Mat(30, 40, CV_32F, cv::Scalar(4.2f)), cam, pre),
+       Predict(map, cam, T, 1, {}), cam, T, 1, fo);
+  const double w0 = 1.0 / (0.2 * 0.2), w1 = 1.0 / (0.21 * 0.21);
+  const double expected = (w0 * 4.0 + w1 * 4.2) / (w0 + w1);
+  size_t n = 0;
+  map.ForEach([&](const Surfel& s) {
+    if (s.confidence < 1.5f) return;  // merged ones (two measurements)
+    EXPECT_NEAR(s.position.z(), expected, 2e-3);
+    EXPECT_GT(s.info, 0.0f);
+    ++n;
+  });
+  EXPECT_GT(n, 10u);
 }
 
 }  // namespace

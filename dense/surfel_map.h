@@ -2,6 +2,7 @@
 // a frame only visits the blocks inside its view frustum and depth range, not the whole map.
 #pragma once
 
+#include <Eigen/Core>
 #include <array>
 #include <cstdint>
 #include <functional>
@@ -9,8 +10,6 @@
 #include <set>
 #include <unordered_map>
 #include <vector>
-
-#include <Eigen/Core>
 
 #include "geometry/pinhole_camera.h"
 #include "geometry/se3.h"
@@ -22,9 +21,13 @@ struct Surfel {
   Eigen::Vector3f normal = Eigen::Vector3f::UnitZ();   // world frame, unit length
   float radius = 0.0f;                                 // metres
   float confidence = 0.0f;
+  // Information of the position along the viewing rays that measured it: sum of alpha / sigma^2
+  // over the fused measurements (1/m^2; sigma from the depth source's noise model). It weights
+  // the averages, and 1/info is the variance the fusion gates read. 0 = unknown (one measurement).
+  float info = 0.0f;
   std::array<uint8_t, 3> color{0, 0, 0};  // RGB
-  int32_t t = 0;   // frame of the last update
-  int32_t t0 = 0;  // frame of creation
+  int32_t t = 0;                          // frame of the last update
+  int32_t t0 = 0;                         // frame of creation
 };
 
 // Packs (block, slot); valid until the next removal from the map (index maps are per frame).
@@ -38,8 +41,10 @@ inline uint32_t HandleSlot(SurfelHandle h) { return static_cast<uint32_t>(h & 0x
 
 struct SurfelMapOptions {
   float block_size_m = 1.0f;  // edge of a spatial block; ~10x the typical view depth / 10
-  float c_stable = 10.0f;     // confidence at which a surfel counts as stable
-  int time_window = 200;      // frames since the last update for a surfel to be active
+  // Confidence at which a surfel counts as stable (EF: 10; the depth source's default is set by
+  // the caller, see DefaultStableConfidence in the apps).
+  float c_stable = 10.0f;
+  int time_window = 200;  // frames since the last update for a surfel to be active
   void Check() const;
 };
 

@@ -1,12 +1,12 @@
 #include "depth/depth_source.h"
 
-#include <cmath>
-#include <stdexcept>
-#include <utility>
+#include <spdlog/spdlog.h>
 
+#include <cmath>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
-#include <spdlog/spdlog.h>
+#include <stdexcept>
+#include <utility>
 
 #include "depth/npy.h"
 #include "io/depth_image.h"
@@ -33,8 +33,11 @@ cv::Mat FitToCamera(cv::Mat depth, const geometry::PinholeCamera& cam) {
 
 class NetworkSource : public DepthSource {
  public:
-  explicit NetworkSource(const OnnxDepthOptions& o) : net_(o) {}
+  NetworkSource(const OnnxDepthOptions& o, double k) : net_(o), k_(k) {}
   std::string Name() const override { return "network"; }
+  io::DepthNoiseModel Noise(const io::Sequence&) const override {
+    return io::DepthNoiseModel::Relative(k_);
+  }
   void CheckSequence(const io::Sequence& seq) const override {
     if (net_.options().output == OutputKind::kDisparity && !(seq.Camera().fx() > 0)) {
       throw std::invalid_argument("network: disparity output needs the camera's fx");
@@ -51,12 +54,18 @@ class NetworkSource : public DepthSource {
 
  private:
   OnnxDepthNetwork net_;
+  double k_;
 };
 
 class StereoSource : public DepthSource {
  public:
-  explicit StereoSource(StereoOptions o) : options_(std::move(o)) { options_.Check(); }
+  StereoSource(StereoOptions o, double sigma_d) : options_(std::move(o)), sigma_d_(sigma_d) {
+    options_.Check();
+  }
   std::string Name() const override { return "stereo"; }
+  io::DepthNoiseModel Noise(const io::Sequence& seq) const override {
+    return io::DepthNoiseModel::Stereo(sigma_d_, seq.Camera().fx() * seq.Baseline());
+  }
   void CheckSequence(const io::Sequence& seq) const override {
     if (!seq.Has(io::Channel::kRight) || !(seq.Baseline() > 0)) {
       throw std::invalid_argument("stereo depth needs a right camera, but " + seq.Root().string() +
@@ -66,8 +75,8 @@ class StereoSource : public DepthSource {
   DepthMap ComputeFrame(const io::Sequence& seq, const io::Frame& frame) override {
     if (frame.right.empty()) return Invalid(seq.Camera());
     const cv::Mat& left = frame.color.empty() ? frame.gray : frame.color;
-    StereoResult r = ComputeStereoDepth(left, frame.right, seq.Camera().fx(), seq.Baseline(),
-                                        options_);
+    StereoResult r =
+        ComputeStereoDepth(left, frame.right, seq.Camera().fx(), seq.Baseline(), options_);
     DepthMap m;
     m.depth = r.depth;
     m.confidence = r.confidence;
@@ -76,11 +85,15 @@ class StereoSource : public DepthSource {
 
  private:
   StereoOptions options_;
+  double sigma_d_;
 };
 
 class SensorSource : public DepthSource {
  public:
   std::string Name() const override { return "sensor"; }
+  io::DepthNoiseModel Noise(const io::Sequence&) const override {
+    return io::DepthNoiseModel::StructuredLight();
+  }
   void CheckSequence(const io::Sequence& seq) const override {
     if (!seq.Has(io::Channel::kDepth)) {
       throw std::invalid_argument("sensor depth: " + seq.Root().string() + " (" + seq.Format() +
@@ -98,6 +111,10 @@ class SensorSource : public DepthSource {
 class LidarSource : public DepthSource {
  public:
   std::string Name() const override { return "lidar"; }
+  // Range noise of a few centimetres plus the projection's edge errors.
+  io::DepthNoiseModel Noise(const io::Sequence&) const override {
+    return io::DepthNoiseModel::Constant(0.02);
+  }
   void CheckSequence(const io::Sequence& seq) const override {
     if (!seq.Has(io::Channel::kLidar) || !seq.T_cam_lidar()) {
       throw std::invalid_argument("lidar depth: " + seq.Root().string() + " (" + seq.Format() +
@@ -117,6 +134,11 @@ class LidarSource : public DepthSource {
 class GroundTruthSource : public DepthSource {
  public:
   std::string Name() const override { return "gt"; }
+  // Exact up to float rounding; 5 mm stands for the surfel discs' own approximation of the
+  // surface (and keeps the metric 5 mm Huber threshold the tracker was tuned with).
+  io::DepthNoiseModel Noise(const io::Sequence&) const override {
+    return io::DepthNoiseModel::Constant(0.005);
+  }
   void CheckSequence(const io::Sequence& seq) const override {
     if (!seq.Has(io::Channel::kGroundTruthDepth)) {
       throw std::invalid_argument("gt depth: " + seq.Root().string() + " (" + seq.Format() +
@@ -135,9 +157,12 @@ class GroundTruthSource : public DepthSource {
 // A folder of per-frame maps named like the frames' images.
 class FolderSource : public DepthSource {
  public:
-  FolderSource(std::string name, std::filesystem::path dir, double png_scale)
-      : name_(std::move(name)), dir_(std::move(dir)), png_scale_(png_scale) {}
+  FolderSource(std::string name, std::filesystem::path dir, double png_scale, double k)
+      : name_(std::move(name)), dir_(std::move(dir)), png_scale_(png_scale), k_(k) {}
   std::string Name() const override { return name_; }
+  io::DepthNoiseModel Noise(const io::Sequence&) const override {
+    return io::DepthNoiseModel::Relative(k_);
+  }
   void CheckSequence(const io::Sequence& seq) const override {
     const auto dir = Folder(seq);
     if (!std::filesystem::is_directory(dir)) {
@@ -168,6 +193,7 @@ class FolderSource : public DepthSource {
   std::string name_;
   std::filesystem::path dir_;
   double png_scale_;
+  double k_;
 };
 
 // Applies scale recovery to an up-to-scale source, with an optional metric reference source.
@@ -181,6 +207,7 @@ class ScaledSource : public DepthSource {
     if (reference_) name.append("(").append(reference_->Name()).append(")");
     return name;
   }
+  io::DepthNoiseModel Noise(const io::Sequence& seq) const override { return inner_->Noise(seq); }
   void CheckSequence(const io::Sequence& seq) const override {
     inner_->CheckSequence(seq);
     if (reference_) reference_->CheckSequence(seq);
@@ -223,22 +250,26 @@ class ScaledSource : public DepthSource {
 };
 
 std::unique_ptr<DepthSource> MakeBase(const DepthSourceOptions& o) {
-  if (o.source == "network") return std::make_unique<NetworkSource>(o.network);
-  if (o.source == "stereo") return std::make_unique<StereoSource>(o.stereo);
+  if (o.source == "network") return std::make_unique<NetworkSource>(o.network, o.relative_sigma);
+  if (o.source == "stereo") {
+    return std::make_unique<StereoSource>(o.stereo, o.stereo_disparity_sigma_px);
+  }
   if (o.source == "sensor") return std::make_unique<SensorSource>();
   if (o.source == "lidar") return std::make_unique<LidarSource>();
   if (o.source == "gt") return std::make_unique<GroundTruthSource>();
   if (o.source == "predicted") {
-    return std::make_unique<FolderSource>("predicted", o.depth_dir, o.png_scale);
+    return std::make_unique<FolderSource>("predicted", o.depth_dir, o.png_scale, o.relative_sigma);
   }
-  if (o.source == "file") return std::make_unique<FolderSource>("file", o.depth_dir, o.png_scale);
+  if (o.source == "file") {
+    return std::make_unique<FolderSource>("file", o.depth_dir, o.png_scale, o.relative_sigma);
+  }
   throw std::invalid_argument("unknown depth source '" + o.source + "'");
 }
 
 }  // namespace
 
 const std::vector<std::string>& DepthSourceNames() {
-  static const std::vector<std::string> kNames = {"network", "stereo", "sensor",   "lidar",
+  static const std::vector<std::string> kNames = {"network", "stereo",    "sensor", "lidar",
                                                   "gt",      "predicted", "file"};
   return kNames;
 }
@@ -257,9 +288,15 @@ void DepthSourceOptions::Check() const {
     throw std::invalid_argument("depth source 'file' needs a folder (--depth-dir)");
   }
   if (!(png_scale > 0)) throw std::invalid_argument("png scale must be > 0");
+  if (!(relative_sigma > 0 && relative_sigma < 1)) {
+    throw std::invalid_argument("relative depth sigma must be in (0, 1)");
+  }
+  if (!(stereo_disparity_sigma_px > 0)) {
+    throw std::invalid_argument("stereo disparity sigma must be > 0");
+  }
   if (!scale_reference.empty() && scale_reference != "lidar" && scale_reference != "stereo") {
-    throw std::invalid_argument("scale reference must be lidar or stereo, got '" +
-                                scale_reference + "'");
+    throw std::invalid_argument("scale reference must be lidar or stereo, got '" + scale_reference +
+                                "'");
   }
   if (scale.window < 1) throw std::invalid_argument("scale: window must be >= 1");
   scale.ground.Check();
@@ -274,7 +311,7 @@ std::unique_ptr<DepthSource> MakeDepthSource(const DepthSourceOptions& options) 
     reference = std::make_unique<LidarSource>();
   } else if (options.scale.method == ScaleMethod::kSparse) {
     if (options.scale_reference == "stereo") {
-      reference = std::make_unique<StereoSource>(options.stereo);
+      reference = std::make_unique<StereoSource>(options.stereo, options.stereo_disparity_sigma_px);
     } else {
       // Empty reference name resolves to LiDAR here; the CLI picks stereo for scan-less data.
       reference = std::make_unique<LidarSource>();
@@ -294,8 +331,9 @@ cv::Mat ReadDepthFile(const std::filesystem::path& file, double png_scale) {
   } else {
     const cv::Mat raw = cv::imread(file.string(), cv::IMREAD_UNCHANGED);
     if (raw.empty()) {
-      throw io::IoError(file, "depth map does not decode (for EXR, OpenCV needs "
-                              "OPENCV_IO_ENABLE_OPENEXR=1)");
+      throw io::IoError(file,
+                        "depth map does not decode (for EXR, OpenCV needs "
+                        "OPENCV_IO_ENABLE_OPENEXR=1)");
     }
     if (raw.channels() != 1 || (raw.depth() != CV_32F && raw.depth() != CV_64F)) {
       throw io::IoError(file, "depth map must be single-channel float (metres)");

@@ -5,15 +5,15 @@
 
 #include <filesystem>
 #include <memory>
+#include <opencv2/core.hpp>
 #include <optional>
 #include <string>
 #include <vector>
 
-#include <opencv2/core.hpp>
-
 #include "depth/onnx_depth_network.h"
 #include "depth/scale_recovery.h"
 #include "depth/stereo_depth.h"
+#include "io/depth_noise.h"
 #include "io/sequence.h"
 
 namespace hsdslam::depth {
@@ -34,19 +34,29 @@ class DepthSource {
   virtual void CheckSequence(const io::Sequence& seq) const = 0;
   // Depth for an already loaded frame of `seq`.
   virtual DepthMap ComputeFrame(const io::Sequence& seq, const io::Frame& frame) = 0;
+  // The per-pixel noise of this source's depth on `seq` (io/depth_noise.h): sensor: structured
+  // light; stereo: z^2 sigma_d / (f b); network, predicted, file: relative; LiDAR, gt: constant.
+  virtual io::DepthNoiseModel Noise(const io::Sequence& seq) const = 0;
 
-  DepthMap Compute(const io::Sequence& seq, size_t i) { return ComputeFrame(seq, seq.LoadFrame(i)); }
+  DepthMap Compute(const io::Sequence& seq, size_t i) {
+    return ComputeFrame(seq, seq.LoadFrame(i));
+  }
 };
 
 // The source names the factory knows.
 const std::vector<std::string>& DepthSourceNames();
 
 struct DepthSourceOptions {
-  std::string source = "network";  // network|stereo|sensor|lidar|gt|predicted|file
-  OnnxDepthOptions network;        // source "network"
-  StereoOptions stereo;            // source "stereo" (and as a scale reference)
+  std::string source = "network";   // network|stereo|sensor|lidar|gt|predicted|file
+  OnnxDepthOptions network;         // source "network"
+  StereoOptions stereo;             // source "stereo" (and as a scale reference)
   std::filesystem::path depth_dir;  // source "file"; "predicted": overrides the folder
   double png_scale = 256.0;         // 16-bit PNG value per metre for "file"/"predicted"
+  // Noise of "network", "predicted" and "file" depth: sigma = relative_sigma * z. The default is
+  // measured on the loop render's predicted depth (see docs/BENCHMARKS.md, "depth noise").
+  double relative_sigma = 0.05;
+  // Disparity error of "stereo" (SGBM with sub-pixel refinement: 0.1-0.5 px).
+  double stereo_disparity_sigma_px = 0.25;
   // Scale recovery applied on top of the source (meant for "network").
   ScaleRecoveryOptions scale;
   // Metric reference for --scale sparse: "lidar" or "stereo" (empty: lidar when the sequence has

@@ -1,8 +1,8 @@
 #include "depth/depth_source.h"
 
-#include <fstream>
-
 #include <gtest/gtest.h>
+
+#include <fstream>
 #include <opencv2/imgcodecs.hpp>
 
 #include "depth/npy.h"
@@ -88,7 +88,8 @@ TEST(DepthSource, PredictedSensorAndErrors) {
   auto pred = MakeDepthSource(o);
   EXPECT_THROW(pred->CheckSequence(seq), io::IoError);  // no predicted_depth/ yet
   std::filesystem::create_directories(dir / "predicted_depth");
-  io::WriteDepthPng(dir / "predicted_depth" / "000001.png", cv::Mat(6, 8, CV_32F, cv::Scalar(9.0f)));
+  io::WriteDepthPng(dir / "predicted_depth" / "000001.png",
+                    cv::Mat(6, 8, CV_32F, cv::Scalar(9.0f)));
   pred->CheckSequence(seq);
   EXPECT_FLOAT_EQ(pred->Compute(seq, 1).depth.at<float>(1, 1), 9.0f);
 
@@ -112,6 +113,28 @@ TEST(DepthSource, PredictedSensorAndErrors) {
   o.source = "sensor";
   o.scale.method = ScaleMethod::kGround;
   EXPECT_THROW(MakeDepthSource(o)->CheckSequence(seq), std::invalid_argument);
+}
+
+TEST(DepthSource, EachSourceStatesItsNoiseModel) {
+  const auto dir = testing::TempDir("noise");
+  FakeSequence seq(dir);
+  DepthSourceOptions o;
+  o.source = "sensor";
+  EXPECT_EQ(MakeDepthSource(o)->Noise(seq).kind, io::DepthNoiseKind::kStructuredLight);
+  o.source = "gt";
+  EXPECT_EQ(MakeDepthSource(o)->Noise(seq).kind, io::DepthNoiseKind::kConstant);
+  o.source = "lidar";
+  EXPECT_EQ(MakeDepthSource(o)->Noise(seq).kind, io::DepthNoiseKind::kConstant);
+  o.source = "predicted";
+  o.relative_sigma = 0.07;
+  const io::DepthNoiseModel pred = MakeDepthSource(o)->Noise(seq);
+  EXPECT_EQ(pred.kind, io::DepthNoiseKind::kRelative);
+  EXPECT_NEAR(pred.Sigma(10.0), 0.7, 1e-12);
+  // Scale recovery keeps the inner source's model.
+  o.scale.method = ScaleMethod::kGround;
+  EXPECT_EQ(MakeDepthSource(o)->Noise(seq).kind, io::DepthNoiseKind::kRelative);
+  o.relative_sigma = 0.0;
+  EXPECT_THROW(MakeDepthSource(o), std::invalid_argument);
 }
 
 // ---- Real data: KITTI raw drive 0001, frames 5, 25, 45, 65, 85 carry depth ground truth. ----
@@ -209,7 +232,6 @@ TEST(DepthSourceKitti, LidarScaleOnNetworkDepth) {
   EXPECT_LT(ls.plain.mean.abs_rel, unscaled.plain.mean.abs_rel);
 }
 
-
 // ---- Rendered sequence (synth/): network-like predicted depth with a global scale error. ----
 
 namespace rendered {
@@ -261,8 +283,9 @@ Result GroundScaleOnRenderedDrive(uint64_t seed) {
 TEST(DepthSourceRendered, GroundPlaneScaleFixesTheGlobalScale) {
   // Seed 1: the predictions are 6.1% too large.
   const rendered::Result r = rendered::GroundScaleOnRenderedDrive(1);
-  std::printf("rendered seed 1: global scale error raw %.4f, ground(fit) %.4f, ground(level) %.4f\n",
-              r.raw_error, r.fit_error, r.level_error);
+  std::printf(
+      "rendered seed 1: global scale error raw %.4f, ground(fit) %.4f, ground(level) %.4f\n",
+      r.raw_error, r.fit_error, r.level_error);
   EXPECT_GT(r.raw_error, 0.05);
   EXPECT_LT(r.level_error, 0.03);
   EXPECT_LT(r.fit_error, 0.035);

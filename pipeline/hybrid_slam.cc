@@ -1,5 +1,7 @@
 #include "pipeline/hybrid_slam.h"
 
+#include <algorithm>
+#include <cctype>
 #include <chrono>
 #include <cmath>
 #include <limits>
@@ -20,6 +22,78 @@ const char* StageName(sparse::LoopEvent::Stage s) {
 }
 
 }  // namespace
+
+std::string HybridModeName(HybridMode mode) {
+  switch (mode) {
+    case HybridMode::kO:
+      return "O";
+    case HybridMode::kH:
+      return "H";
+    case HybridMode::kHL:
+      return "H+L";
+    case HybridMode::kDense:
+      return "dense";
+    case HybridMode::kSparse:
+      return "sparse";
+  }
+  return "unknown";
+}
+
+std::optional<HybridMode> ParseHybridMode(const std::string& name) {
+  std::string n = name;
+  std::transform(n.begin(), n.end(), n.begin(), [](unsigned char c) { return std::tolower(c); });
+  if (n == "hl") n = "h+l";
+  for (HybridMode m :
+       {HybridMode::kO, HybridMode::kH, HybridMode::kHL, HybridMode::kDense, HybridMode::kSparse}) {
+    std::string candidate = HybridModeName(m);
+    std::transform(candidate.begin(), candidate.end(), candidate.begin(),
+                   [](unsigned char c) { return std::tolower(c); });
+    if (candidate == n) return m;
+  }
+  return std::nullopt;
+}
+
+std::string PoseSourceName(PoseSource s) {
+  switch (s) {
+    case PoseSource::kDense:
+      return "dense";
+    case PoseSource::kSparse:
+      return "sparse";
+    case PoseSource::kDenseOnly:
+      return "dense-only";
+    case PoseSource::kNone:
+      return "none";
+  }
+  return "unknown";
+}
+
+std::string PoseReasonName(PoseReason r) {
+  switch (r) {
+    case PoseReason::kRefined:
+      return "refined";
+    case PoseReason::kCostNotLower:
+      return "cost-not-lower";
+    case PoseReason::kTrackingFailed:
+      return "tracking-failed";
+    case PoseReason::kFirstFrame:
+      return "first-frame";
+    case PoseReason::kNoDepth:
+      return "no-depth";
+    case PoseReason::kRepeatedDepth:
+      return "repeated-depth";
+    case PoseReason::kModeO:
+      return "mode-O";
+    case PoseReason::kModeSparse:
+      return "mode-sparse";
+    case PoseReason::kModeDense:
+      return "mode-dense";
+    case PoseReason::kSparseLost:
+      return "sparse-lost";
+    case PoseReason::kTied:
+      return "worlds-tied";
+  }
+  return "unknown";
+}
 
 dense::DeformationGraphOptions LoopDeformationOptions() {
   dense::DeformationGraphOptions o;
@@ -66,6 +140,9 @@ HybridSlam::HybridSlam(const geometry::PinholeCamera& camera, double baseline,
   // The sparse pose is trusted where the dense alignment fails (which includes moving the sparse
   // pose beyond the tracker's jump limits), so a frame is always fused where its output pose says.
   options_.dense.fuse_at_caller_pose = true;
+  // Refinement that never hurts: the dense pose replaces the sparse one only when it does not
+  // raise the joint cost against the model (and passes the gates).
+  options_.dense.refine_only_if_lower_cost = true;
   options_.Check();
   dense_ = std::make_unique<dense::DenseSlam>(camera, options_.dense);
   sparse_ = std::make_unique<sparse::SparseSlam>(camera, baseline, std::move(vocabulary),
@@ -121,12 +198,21 @@ HybridFrameResult HybridSlam::Process(const cv::Mat& image, const cv::Mat& gray,
   HybridFrameResult res;
   res.index = index;
   res.timestamp = timestamp;
+  const HybridMode mode = options_.mode;
 
   auto t0 = std::chrono::steady_clock::now();
-  res.sparse = sparse_->ProcessFrame(gray, depth, index, timestamp);
-  // No depth at all: the dense side sees an empty frame (it neither tracks nor fuses it).
-  const cv::Mat dense_depth = depth.empty() ? cv::Mat::zeros(gray.size(), CV_32FC1) : depth;
+  if (mode != HybridMode::kDense) {
+    res.sparse = sparse_->ProcessFrame(gray, depth, index, timestamp);
+  } else {
+    res.sparse.index = index;
+    res.sparse.timestamp = timestamp;
+  }
   res.ms_sparse = MsSince(t0);
+  if (mode == HybridMode::kSparse) {
+    ProcessSparseOnly(&res);
+    results_.push_back(res);
+    return res;
+  }
 
   // Loops the sparse side closed up to now: bend the dense map (or re-anchor) before this frame's
   // pose, which is already in the corrected sparse world, meets the map.
@@ -142,22 +228,11 @@ HybridFrameResult HybridSlam::Process(const cv::Mat& image, const cv::Mat& gray,
   }
   res.ms_loop = MsSince(t0);
 
-  std::optional<geometry::SE3> init;
-  if (res.sparse.T_world_cam) init = T_dense_sparse_ * *res.sparse.T_world_cam;
+  // No depth at all: the dense side sees an empty frame (it neither tracks nor fuses it).
+  const cv::Mat dense_depth = depth.empty() ? cv::Mat::zeros(gray.size(), CV_32FC1) : depth;
   t0 = std::chrono::steady_clock::now();
-  res.dense = dense_->Process(image, dense_depth, init);
+  ProcessDense(image, dense_depth, &res);
   res.ms_dense = MsSince(t0);
-
-  if (!init) {
-    res.T_world_cam = res.dense.T_world_cam;
-    res.pose_source = "dense-only";
-  } else if (res.dense.tracked) {
-    res.T_world_cam = res.dense.T_world_cam;
-    res.pose_source = "dense";
-  } else {
-    res.T_world_cam = *init;
-    res.pose_source = "sparse";
-  }
 
   if (res.sparse.T_world_cam) {
     prev_sparse_ = last_sparse_;
@@ -168,6 +243,65 @@ HybridFrameResult HybridSlam::Process(const cv::Mat& image, const cv::Mat& gray,
   }
   results_.push_back(res);
   return res;
+}
+
+void HybridSlam::ProcessSparseOnly(HybridFrameResult* res) {
+  res->pose_reason = PoseReason::kModeSparse;
+  if (res->sparse.T_world_cam) {
+    res->T_world_cam = *res->sparse.T_world_cam;
+    res->pose_source = PoseSource::kSparse;
+  } else {
+    res->T_world_cam = results_.empty() ? geometry::SE3() : results_.back().T_world_cam;
+    res->pose_source = PoseSource::kNone;
+  }
+}
+
+void HybridSlam::ProcessDense(const cv::Mat& image, const cv::Mat& depth, HybridFrameResult* res) {
+  const HybridMode mode = options_.mode;
+  const bool has_map = dense_->map().size() > 0;
+  // The sparse tracker's first pose after the dense map began (a late start): tie the worlds at
+  // this frame through the dense tracker's own estimate, so that later sparse poses land where
+  // the map is (T_dense_sparse = T_dense_cam * T_sparse_cam^-1).
+  const bool tie_now = res->sparse.T_world_cam && !worlds_tied_ && has_map;
+  if (res->sparse.T_world_cam && !has_map) worlds_tied_ = true;  // both start here
+
+  std::optional<geometry::SE3> init;
+  if (res->sparse.T_world_cam && !tie_now) init = T_dense_sparse_ * *res->sparse.T_world_cam;
+  res->dense = dense_->Process(image, depth, init, /*track=*/mode != HybridMode::kO);
+  const dense::DenseFrameResult& d = res->dense;
+  if (tie_now) {
+    T_dense_sparse_ = d.T_world_cam * res->sparse.T_world_cam->Inverse();
+    worlds_tied_ = true;
+  }
+  res->T_world_cam = d.T_world_cam;
+  if (!init) {
+    res->pose_source = d.tracked ? PoseSource::kDenseOnly : PoseSource::kNone;
+    res->pose_reason = tie_now                      ? PoseReason::kTied
+                       : mode == HybridMode::kDense ? PoseReason::kModeDense
+                                                    : PoseReason::kSparseLost;
+    if (!has_map && d.tracked) res->pose_reason = PoseReason::kFirstFrame;
+    return;
+  }
+  if (d.tracked && has_map && mode != HybridMode::kO) {
+    res->pose_source = PoseSource::kDense;
+    res->pose_reason = PoseReason::kRefined;
+    return;
+  }
+  res->T_world_cam = *init;
+  res->pose_source = PoseSource::kSparse;
+  if (!has_map) {
+    res->pose_reason = d.tracked ? PoseReason::kFirstFrame : PoseReason::kNoDepth;
+  } else if (mode == HybridMode::kO) {
+    res->pose_reason = d.fused ? PoseReason::kModeO : PoseReason::kNoDepth;
+  } else if (d.repeated_depth) {
+    res->pose_reason = PoseReason::kRepeatedDepth;
+  } else if (d.tracking.why == dense::TrackingFailure::kCostNotLower) {
+    res->pose_reason = PoseReason::kCostNotLower;
+  } else if (d.tracking.why == dense::TrackingFailure::kBadInput && !d.fused) {
+    res->pose_reason = PoseReason::kNoDepth;
+  } else {
+    res->pose_reason = PoseReason::kTrackingFailed;
+  }
 }
 
 void HybridSlam::Reanchor(const geometry::SE3& T_sparse_cam_now) {
@@ -187,8 +321,8 @@ void HybridSlam::HandleLoop(const sparse::LoopEvent& event, size_t frame_index,
   record->loop_keyframe_frame = event.frame_index;
   record->matched_frame = event.matched_frame_index;
   record->stage = StageName(event.stage);
-  if (!options_.deform_on_loops) {
-    record->outcome = "deformation off";
+  if (!options_.deform_on_loops || options_.mode != HybridMode::kHL) {
+    record->outcome = "deformation off (mode " + HybridModeName(options_.mode) + ")";
     record->ms = MsSince(t0);
     return;
   }

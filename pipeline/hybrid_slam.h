@@ -33,13 +33,27 @@ namespace hsdslam::pipeline {
 // total residual, which grows with the number of constraints.
 dense::DeformationGraphOptions LoopDeformationOptions();
 
+// The paper's configurations on one system:
+//   kO      the dense map is fused at the sparse poses (no dense tracking);
+//   kH      the sparse pose starts the dense alignment; sparse loops re-anchor the dense tracking
+//           but do not bend the map;
+//   kHL     kH, and sparse loops bend the map through the deformation graph (the full system);
+//   kDense  the dense half alone (ElasticFusion: its own tracking), no sparse tracker;
+//   kSparse the sparse tracker alone, no map.
+enum class HybridMode { kO, kH, kHL, kDense, kSparse };
+std::string HybridModeName(HybridMode mode);  // "O", "H", "H+L", "dense", "sparse"
+// Parses a name of HybridModeName (case-insensitive, "HL" too); nullopt when unknown.
+std::optional<HybridMode> ParseHybridMode(const std::string& name);
+
 struct HybridSlamOptions {
+  HybridMode mode = HybridMode::kHL;
   sparse::SparseSlamOptions sparse;
   // A dense refinement that moves the sparse pose further than the tracker's jump limits
   // (dense.tracker.max_*_jump_*) counts as failed, and the frame is fused at the sparse pose.
   dense::DenseSlamOptions dense;
   dense::DeformationGraphOptions deformation = LoopDeformationOptions();
-  // false: a sparse loop only re-anchors the dense tracking (the map is not bent).
+  // false: a sparse loop only re-anchors the dense tracking (the map is not bent); mode kH
+  // implies it.
   bool deform_on_loops = true;
   // Depth samples kept per keyframe for loop constraints (a grid of cols x rows cells, one valid
   // pixel each).
@@ -63,15 +77,39 @@ std::vector<dense::DeformationConstraint> LoopConstraints(
     const std::map<uint64_t, size_t>& frame_of_keyframe,
     const std::map<size_t, KeyFrameSamples>& samples_by_frame, const geometry::SE3& T_dense_sparse);
 
+// Which pose a frame got.
+enum class PoseSource {
+  kDense,      // refined by the dense alignment from the sparse pose
+  kSparse,     // the sparse pose (in the dense world)
+  kDenseOnly,  // the dense tracker's own, from its motion prior (no sparse pose)
+  kNone,       // no side had a pose: the last pose is repeated
+};
+std::string PoseSourceName(PoseSource s);  // "dense", "sparse", "dense-only", "none"
+
+// Why it got that pose.
+enum class PoseReason {
+  kRefined,         // the refinement passed the gates and lowered the joint cost
+  kCostNotLower,    // the refinement did not lower the joint cost of the sparse pose
+  kTrackingFailed,  // the refinement failed a gate (dense.tracking.why says which)
+  kFirstFrame,      // the first frame of the map is placed at the sparse pose
+  kNoDepth,         // no valid depth: nothing to align (nothing fused)
+  kRepeatedDepth,   // a repeated depth frame: nothing aligned or fused
+  kModeO,           // mode O: fused at the sparse pose without alignment
+  kModeSparse,      // mode sparse: no map
+  kModeDense,       // mode dense: the dense tracker alone, by design
+  kSparseLost,      // the sparse tracker had no pose: dense tracking carried on alone
+  kTied,            // the sparse tracker's first pose (late start): the worlds were tied here
+};
+std::string PoseReasonName(PoseReason r);
+
 struct HybridFrameResult {
   size_t index = 0;
   double timestamp = 0;
   sparse::FrameResult sparse;
   dense::DenseFrameResult dense;
-  geometry::SE3 T_world_cam;  // the system's pose: refined, else the sparse one, else dense-only
-  // "dense" (refined from the sparse pose), "sparse" (fused at the sparse pose), "dense-only"
-  // (the sparse tracker had no pose: dense tracking from its own prediction).
-  std::string pose_source;
+  geometry::SE3 T_world_cam;  // the system's pose (dense world)
+  PoseSource pose_source = PoseSource::kNone;
+  PoseReason pose_reason = PoseReason::kNoDepth;
   int loops_applied = 0;  // sparse loop events handled at this frame
   double ms_sparse = 0, ms_dense = 0, ms_loop = 0;
 };
@@ -117,14 +155,20 @@ class HybridSlam {
   // Keeps the dense tracking consistent after the sparse world jumped between the last two
   // frames (a loop correction that was not, or could not be, applied to the map).
   void Reanchor(const geometry::SE3& T_sparse_cam_now);
+  // The dense half of a frame, and which pose the frame gets (see PoseSource, PoseReason).
+  void ProcessDense(const cv::Mat& image, const cv::Mat& depth, HybridFrameResult* res);
+  // Mode sparse: the sparse pose, or the last one.
+  void ProcessSparseOnly(HybridFrameResult* res);
   std::vector<Eigen::Vector3d> SampleDepth(const cv::Mat& depth) const;
 
   HybridSlamOptions options_;
   geometry::PinholeCamera camera_;
   std::unique_ptr<sparse::SparseSlam> sparse_;
   std::unique_ptr<dense::DenseSlam> dense_;
-  // Dense world <- sparse world: identity until a loop correction is re-anchored.
+  // Dense world <- sparse world: identity when both start at the same frame; tied at the sparse
+  // tracker's first pose when it starts later; re-anchored on loop corrections.
   geometry::SE3 T_dense_sparse_;
+  bool worlds_tied_ = false;
   std::optional<geometry::SE3> last_sparse_, prev_sparse_;  // of the last two frames with a pose
   std::map<size_t, KeyFrameSamples> keyframe_samples_;      // by frame index
   std::vector<HybridFrameResult> results_;

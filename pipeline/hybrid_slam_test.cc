@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "geometry/umeyama.h"
+#include "io/depth_noise.h"
 #include "io/sequence.h"
 #include "synth/synth.h"
 #include "tests/testing.h"
@@ -106,7 +107,7 @@ TEST(HybridSlam, RefinesTheSparsePosesOfARenderedDrive) {
     const HybridFrameResult r =
         slam.Process(frames[i].color, frames[i].gray, frames[i].depth, i, frames[i].timestamp);
     EXPECT_EQ(r.index, i);
-    refined += r.pose_source == "dense";
+    refined += r.pose_source == PoseSource::kDense;
   }
   slam.Finish();
 
@@ -152,6 +153,120 @@ TEST(HybridSlam, SurvivesFramesWithoutDepth) {
   }
   slam.Finish();
   EXPECT_EQ(slam.Results().size(), drive.frames.size());
+}
+
+TEST(HybridMode, NamesRoundTrip) {
+  for (HybridMode m :
+       {HybridMode::kO, HybridMode::kH, HybridMode::kHL, HybridMode::kDense, HybridMode::kSparse}) {
+    EXPECT_EQ(ParseHybridMode(HybridModeName(m)), m);
+  }
+  EXPECT_EQ(ParseHybridMode("hl"), HybridMode::kHL);
+  EXPECT_EQ(ParseHybridMode("DENSE"), HybridMode::kDense);
+  EXPECT_FALSE(ParseHybridMode("both").has_value());
+}
+
+// ATE (SE3-aligned) of the system's poses over the given frames, and the path length.
+std::pair<double, double> Ate(const std::vector<HybridFrameResult>& results,
+                              const std::vector<io::Frame>& frames) {
+  std::vector<geometry::Vec3> est, gt;
+  double path = 0.0;
+  for (const HybridFrameResult& r : results) {
+    est.push_back(r.T_world_cam.Translation());
+    gt.push_back(frames[r.index].T_world_cam->Translation());
+    if (gt.size() > 1) path += (gt.back() - gt[gt.size() - 2]).norm();
+  }
+  return {geometry::UmeyamaAlign(est, gt, false).rmse, path};
+}
+
+HybridSlamOptions ExactDepthOptions(HybridMode mode) {
+  HybridSlamOptions options;
+  options.mode = mode;
+  options.sparse.depth_weight = 10.0;  // exact depth, as `hsdslam run --depth gt`
+  options.dense.tracker.w_rgb = 0.0f;
+  dense::ApplyDepthNoise(io::DepthNoiseModel::Constant(0.005), &options.dense);
+  return options;
+}
+
+// Each mode does what its name says on the same drive: O fuses at the sparse poses, sparse
+// builds no map, dense runs without the sparse tracker.
+TEST(HybridSlam, ModesOSparseAndDense) {
+  const size_t n = testing::kSanitizerBuild ? 8 : 20;
+  const RenderedDrive drive = RenderDrive(n, sparse::OrbExtractorOptions{});
+  const auto& frames = drive.frames;
+  for (HybridMode mode : {HybridMode::kO, HybridMode::kSparse, HybridMode::kDense}) {
+    HybridSlam slam(drive.seq->Camera(), drive.seq->Baseline(), drive.vocabulary,
+                    ExactDepthOptions(mode));
+    for (size_t i = 0; i < n; ++i) {
+      const HybridFrameResult r =
+          slam.Process(frames[i].color, frames[i].gray, frames[i].depth, i, frames[i].timestamp);
+      if (mode == HybridMode::kO && i > 0 && r.sparse.T_world_cam) {
+        EXPECT_EQ(r.pose_reason, PoseReason::kModeO) << i;
+        EXPECT_EQ(r.pose_source, PoseSource::kSparse) << i;
+        EXPECT_TRUE(r.dense.fused) << i;
+        EXPECT_LT((r.T_world_cam.Inverse() * *r.sparse.T_world_cam).Log().norm(), 1e-9) << i;
+      }
+      if (mode == HybridMode::kSparse) {
+        EXPECT_EQ(r.pose_reason, PoseReason::kModeSparse);
+      }
+      if (mode == HybridMode::kDense) {
+        EXPECT_FALSE(r.sparse.T_world_cam.has_value());
+        if (i > 0) {
+          EXPECT_EQ(r.pose_source, PoseSource::kDenseOnly) << i << " " << r.dense.failure;
+        }
+      }
+    }
+    slam.Finish();
+    const auto [ate, path] = Ate(slam.Results(), frames);
+    std::printf("mode %s: ATE %.4f m over %.1f m, %zu surfels\n", HybridModeName(mode).c_str(), ate,
+                path, slam.map().size());
+    EXPECT_LT(ate, 0.01 * path) << HybridModeName(mode);
+    if (mode == HybridMode::kSparse) {
+      EXPECT_EQ(slam.map().size(), 0u);
+    } else {
+      EXPECT_GT(slam.map().size(), 1000u);
+    }
+    if (mode == HybridMode::kDense) {
+      EXPECT_TRUE(slam.sparse().Trajectory().empty());
+    }
+  }
+}
+
+// The sparse tracker cannot start on black images; the dense tracker (depth only) can. When the
+// sparse side starts at frame 6 its world (its first camera) is tied to the dense world, so
+// later frames are fused where they belong, not offset by the motion before the start. Black
+// frames in the middle lose the sparse track; dense tracking carries on alone and says so.
+TEST(HybridSlam, LateSparseStartAndLostTrackStayTied) {
+  const size_t n = testing::kSanitizerBuild ? 14 : 30;
+  const RenderedDrive drive = RenderDrive(n, sparse::OrbExtractorOptions{});
+  const auto& frames = drive.frames;
+  HybridSlam slam(drive.seq->Camera(), drive.seq->Baseline(), drive.vocabulary,
+                  ExactDepthOptions(HybridMode::kHL));
+  const size_t late = 6, lost_from = n / 2, lost_to = n / 2 + 3;
+  std::map<PoseReason, size_t> reasons;
+  for (size_t i = 0; i < n; ++i) {
+    const bool black = i < late || (i >= lost_from && i < lost_to);
+    const cv::Mat color = black ? cv::Mat::zeros(frames[i].color.size(), CV_8UC3) : frames[i].color;
+    const cv::Mat gray = black ? cv::Mat::zeros(frames[i].gray.size(), CV_8UC1) : frames[i].gray;
+    const HybridFrameResult r = slam.Process(color, gray, frames[i].depth, i, frames[i].timestamp);
+    ++reasons[r.pose_reason];
+    if (black) {
+      EXPECT_FALSE(r.sparse.T_world_cam.has_value()) << i;
+      if (i > 0) {
+        EXPECT_EQ(r.pose_source, PoseSource::kDenseOnly) << i << ": " << r.dense.failure;
+        EXPECT_EQ(r.pose_reason, PoseReason::kSparseLost) << i;
+      }
+    }
+  }
+  slam.Finish();
+  EXPECT_EQ(reasons[PoseReason::kFirstFrame], 1u);
+  EXPECT_EQ(reasons[PoseReason::kTied], 1u);
+  EXPECT_GE(reasons[PoseReason::kSparseLost], late - 1 + (lost_to - lost_from));
+  const auto [ate, path] = Ate(slam.Results(), frames);
+  std::printf("late start + lost track: ATE %.4f m over %.1f m; refined %zu of %zu\n", ate, path,
+              reasons[PoseReason::kRefined], n);
+  EXPECT_GT(path, 3.0);
+  EXPECT_LT(ate, 0.01 * path);
+  EXPECT_GT(reasons[PoseReason::kRefined], n / 3);
 }
 
 }  // namespace

@@ -39,7 +39,7 @@ struct DenseArgs {
   float w_rgb = 0.0f;  // ICP only: see TrackerOptions::w_rgb
   float icp_dist = dense::TrackerOptions{}.icp_max_dist_m;
   float icp_dist_rel = dense::TrackerOptions{}.icp_max_dist_rel;
-  float icp_huber = dense::TrackerOptions{}.icp_huber_m;
+  float icp_huber = dense::TrackerOptions{}.icp_huber_sigma;
   bool no_velocity_prior = !dense::DenseSlamOptions{}.constant_velocity_prior;
   int bootstrap_steps = dense::DenseSlamOptions{}.bootstrap_forward_steps;
   bool no_render = false;
@@ -70,7 +70,8 @@ int RunDense(const DenseArgs& args) {
   options.tracker.w_rgb = args.w_rgb;
   options.tracker.icp_max_dist_m = args.icp_dist;
   options.tracker.icp_max_dist_rel = args.icp_dist_rel;
-  options.tracker.icp_huber_m = args.icp_huber;
+  dense::ApplyDepthNoise(source->Noise(*seq), &options);
+  options.tracker.icp_huber_sigma = args.icp_huber;
   options.constant_velocity_prior = !args.no_velocity_prior;
   options.bootstrap_forward_steps = args.bootstrap_steps;
   options.skip_repeated_depth = !args.keep_repeated;
@@ -187,7 +188,8 @@ void AddDenseCommand(CLI::App& app) {
                   "outdoor depth reaches 80 m")
       ->capture_default_str();
   sub->add_option("--icp-huber", args->icp_huber,
-                  "Huber threshold of the ICP residuals in metres (0 = least squares)")
+                  "Huber threshold of the ICP residuals in standard deviations of the depth "
+                  "source's noise (0 = least squares)")
       ->capture_default_str();
   sub->add_flag("--no-velocity-prior", args->no_velocity_prior,
                 "Track from the previous pose (ElasticFusion) instead of the constant-velocity "

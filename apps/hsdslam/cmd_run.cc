@@ -10,6 +10,8 @@
 #include <fstream>
 #include <map>
 #include <nlohmann/json.hpp>
+#include <optional>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -36,7 +38,9 @@ struct RunArgs {
   std::string sequence;
   std::string out;
   float max_depth = dense::DenseSlamOptions{}.prediction_max_depth;
-  float icp_max_rms = dense::TrackerOptions{}.max_icp_rms_m;
+  float icp_max_rms = dense::TrackerOptions{}.max_icp_rms_sigma;
+  std::string mode = pipeline::HybridModeName(pipeline::HybridSlamOptions{}.mode);
+  float c_stable = 0.0f;  // 0: the depth source's default (dense::DefaultStableConfidence)
   int node_every = pipeline::LoopDeformationOptions().node_every_n_surfels;
   bool no_loops = false;
   bool no_deform = false;
@@ -66,6 +70,9 @@ int RunHybrid(const RunArgs& args) {
 
   const geometry::PinholeCamera camera = seq->Camera();
   pipeline::HybridSlamOptions options;
+  const std::optional<pipeline::HybridMode> mode = pipeline::ParseHybridMode(args.mode);
+  if (!mode) throw std::invalid_argument("--mode must be O, H, H+L, dense or sparse");
+  options.mode = *mode;
   ApplySparseCliOptions(args.sparse, camera, depth_source->Name(), &options.sparse);
   options.sparse.tracking.fps = seq->RateHz() > 0 ? seq->RateHz() : 30.0;
   options.sparse.loops.enabled = !args.no_loops;
@@ -74,7 +81,9 @@ int RunHybrid(const RunArgs& args) {
   options.dense.tracker.w_rgb = 0.0f;
   options.dense.preprocess.max_depth = args.max_depth;
   options.dense.prediction_max_depth = args.max_depth;
-  options.dense.tracker.max_icp_rms_m = args.icp_max_rms;
+  dense::ApplyDepthNoise(depth_source->Noise(*seq), &options.dense);
+  if (args.c_stable > 0.0f) options.dense.map.c_stable = args.c_stable;
+  options.dense.tracker.max_icp_rms_sigma = args.icp_max_rms;
   options.deform_on_loops = !args.no_deform;
   options.deformation.node_every_n_surfels = args.node_every;
   options.Check();
@@ -88,10 +97,11 @@ int RunHybrid(const RunArgs& args) {
 
   std::ofstream timing(out / "timing.csv");
   if (!timing) throw io::IoError(out / "timing.csv", "cannot write");
-  timing << "frame,timestamp,sparse_state,pose_source,dense_tracked,fused,keyframe,loops,load_ms,"
+  timing << "frame,timestamp,sparse_state,pose_source,pose_reason,dense_tracked,fused,keyframe,"
+            "loops,load_ms,"
             "depth_ms,sparse_ms,dense_ms,dense_tracking_ms,dense_prediction_ms,dense_fusion_ms,"
             "loop_ms,total_ms,surfels\n";
-  std::map<std::string, size_t> sources, states;
+  std::map<std::string, size_t> sources, reasons, states;
   std::vector<double> t_total, t_sparse, t_dense, t_depth;
   size_t unreadable = 0;
   ProgressBar progress("run", end - args.sparse.first);
@@ -107,7 +117,8 @@ int RunHybrid(const RunArgs& args) {
     const cv::Mat& image = frame.color.empty() ? frame.gray : frame.color;
     const pipeline::HybridFrameResult r =
         slam.Process(image, frame.gray, loaded->depth, i, frame.timestamp);
-    ++sources[r.pose_source];
+    ++sources[pipeline::PoseSourceName(r.pose_source)];
+    ++reasons[pipeline::PoseReasonName(r.pose_reason)];
     ++states[sparse::TrackingStateName(r.sparse.state)];
     const dense::DenseFrameResult& d = r.dense;
     const double total = load_ms + depth_ms + r.ms_sparse + r.ms_loop + r.ms_dense;
@@ -116,9 +127,10 @@ int RunHybrid(const RunArgs& args) {
     t_dense.push_back(r.ms_dense);
     t_depth.push_back(depth_ms);
     timing << fmt::format(
-        "{},{:.6f},{},{},{},{},{},{},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},"
+        "{},{:.6f},{},{},{},{},{},{},{},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},"
         "{:.3f},{}\n",
-        i, frame.timestamp, sparse::TrackingStateName(r.sparse.state), r.pose_source,
+        i, frame.timestamp, sparse::TrackingStateName(r.sparse.state),
+        pipeline::PoseSourceName(r.pose_source), pipeline::PoseReasonName(r.pose_reason),
         d.tracked ? 1 : 0, d.fused ? 1 : 0, r.sparse.keyframe ? 1 : 0, r.loops_applied, load_ms,
         depth_ms, r.ms_sparse, r.ms_dense, d.ms_tracking, d.ms_prediction, d.ms_fusion, r.ms_loop,
         total, d.surfels);
@@ -183,7 +195,11 @@ int RunHybrid(const RunArgs& args) {
   summary["depth_weight"] = options.sparse.depth_weight;
   summary["vocabulary"] = {
       {"origin", vocab.origin}, {"words", vocab.vocabulary->NumWords()}, {"build_ms", vocab.ms}};
+  summary["mode"] = pipeline::HybridModeName(options.mode);
+  summary["depth_noise"] = options.dense.fusion.noise.Describe();
+  summary["stable_confidence"] = options.dense.map.c_stable;
   summary["pose_source"] = sources;
+  summary["pose_reason"] = reasons;
   summary["sparse_states"] = states;
   summary["keyframes"] = slam.sparse().NumKeyFrames();
   summary["surfels"] = slam.map().size();
@@ -242,9 +258,18 @@ void AddRunCommand(CLI::App& app) {
   AddSparseCliOptions(*sub, args->sparse);
   sub->add_option("--depth-cutoff", args->max_depth, "Fuse and track only depth up to this (m)")
       ->capture_default_str();
+  sub->add_option("--mode", args->mode,
+                  "O (fuse at the sparse poses), H (dense refinement, loops do not bend the map), "
+                  "H+L (the full system), dense (ElasticFusion alone), sparse (no map); "
+                  "--no-deform makes H+L behave as H")
+      ->capture_default_str();
+  sub->add_option("--stable-confidence", args->c_stable,
+                  "Confidence at which a surfel is stable (0 = the depth source's default: 10 "
+                  "for sensor/LiDAR/gt, lower for network/predicted/stereo)")
+      ->capture_default_str();
   sub->add_option("--icp-max-rms", args->icp_max_rms,
-                  "Dense alignment fails above this ICP RMS residual (m); network depth, whose "
-                  "errors grow with distance, needs more than exact depth")
+                  "Dense alignment fails above this RMS of the ICP residuals, in standard "
+                  "deviations of the depth source's noise (--depth-sigma for network depth)")
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
   sub->add_option("--node-every", args->node_every,

@@ -92,6 +92,11 @@ void AddDepthOptions(CLI::App& sub, DepthCliOptions& o) {
   sub.add_option("--png-scale", o.png_scale, "16-bit PNG value per metre of --depth-dir maps")
       ->capture_default_str()
       ->group(g);
+  sub.add_option("--depth-sigma", o.relative_sigma,
+                 "Relative noise k of network/predicted/file depth (sigma = k x depth), read by "
+                 "the dense fusion and tracking")
+      ->capture_default_str()
+      ->group(g);
   sub.add_option("--num-disparities", o.num_disparities, "Stereo SGBM disparity range")
       ->capture_default_str()
       ->group(g);
@@ -105,6 +110,7 @@ depth::DepthSourceOptions ResolveDepthOptions(const DepthCliOptions& o, const io
   d.source = o.source;
   d.depth_dir = o.depth_dir;
   d.png_scale = o.png_scale;
+  d.relative_sigma = o.relative_sigma;
   if (o.source == "network") {
     if (o.model.empty()) throw std::invalid_argument("--depth network needs --model FILE.onnx");
     d.network = depth::DefaultOnnxOptions(o.model);

@@ -41,6 +41,7 @@ struct DepthCliOptions {
   std::string backend = "opencv";
   std::string target = "cpu";
   double png_scale = 256.0;
+  double relative_sigma = depth::DepthSourceOptions{}.relative_sigma;
   int num_disparities = 128;
   int block_size = 5;
 };
