@@ -1,11 +1,11 @@
 // System tests of `hsdslam run`, the hybrid system: the program as a user runs it, on a drive the
 // program renders itself.
+#include <gtest/gtest.h>
+
 #include <filesystem>
 #include <fstream>
-#include <string>
-
-#include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
+#include <string>
 
 #include "tests/cli.h"
 #include "tests/testing.h"
@@ -53,6 +53,21 @@ TEST(CliRun, WritesTheTrajectoryMapAndSummaryOfARenderedDrive) {
   ASSERT_TRUE(s.contains("ate_se3_rmse_m")) << s.dump();
   EXPECT_LT(s["ate_se3_rmse_m"].get<double>(), 0.2);
   EXPECT_GT(s["pose_source"].value("dense", 0), frames / 2);
+  EXPECT_EQ(s["mode"].get<std::string>(), "H+L");
+  EXPECT_GT(s["pose_reason"].value("refined", 0), frames / 2);
+
+  // Mode O fuses at the sparse poses and says so; mode sparse writes an empty map.
+  r = RunHsdslam("run " + Quote(dir / "seq") + " --depth gt --mode O --no-render --out " +
+                 Quote(dir / "o"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  const nlohmann::json o = ReadJson(dir / "o" / "summary.json");
+  EXPECT_EQ(o["mode"].get<std::string>(), "O");
+  EXPECT_EQ(o["pose_source"].value("dense", 0), 0);
+  EXPECT_GT(o["pose_reason"].value("mode-O", 0), frames / 2);
+  r = RunHsdslam("run " + Quote(dir / "seq") + " --depth gt --mode sparse --no-render --out " +
+                 Quote(dir / "s"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_EQ(ReadJson(dir / "s" / "summary.json")["surfels"].get<int>(), 0);
 }
 
 TEST(CliRun, BadInputIsOneErrorLineAndNonZeroExit) {
@@ -63,6 +78,8 @@ TEST(CliRun, BadInputIsOneErrorLineAndNonZeroExit) {
   EXPECT_NE(r.output.find("error:"), std::string::npos) << r.output;
   r = RunHsdslam("run " + Quote(dir) + " --depth gt --out " + Quote(dir / "out") +
                  " --depth-weight -1");
+  EXPECT_NE(r.code, 0) << r.output;
+  r = RunHsdslam("run " + Quote(dir) + " --depth gt --out " + Quote(dir / "out") + " --mode both");
   EXPECT_NE(r.code, 0) << r.output;
 }
 

@@ -100,7 +100,7 @@ int RunHybrid(const RunArgs& args) {
   timing << "frame,timestamp,sparse_state,pose_source,pose_reason,dense_tracked,fused,keyframe,"
             "loops,load_ms,"
             "depth_ms,sparse_ms,dense_ms,dense_tracking_ms,dense_prediction_ms,dense_fusion_ms,"
-            "loop_ms,total_ms,surfels\n";
+            "loop_ms,total_ms,surfels,dense_failure\n";
   std::map<std::string, size_t> sources, reasons, states;
   std::vector<double> t_total, t_sparse, t_dense, t_depth;
   size_t unreadable = 0;
@@ -128,12 +128,12 @@ int RunHybrid(const RunArgs& args) {
     t_depth.push_back(depth_ms);
     timing << fmt::format(
         "{},{:.6f},{},{},{},{},{},{},{},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},"
-        "{:.3f},{}\n",
+        "{:.3f},{},{}\n",
         i, frame.timestamp, sparse::TrackingStateName(r.sparse.state),
         pipeline::PoseSourceName(r.pose_source), pipeline::PoseReasonName(r.pose_reason),
         d.tracked ? 1 : 0, d.fused ? 1 : 0, r.sparse.keyframe ? 1 : 0, r.loops_applied, load_ms,
         depth_ms, r.ms_sparse, r.ms_dense, d.ms_tracking, d.ms_prediction, d.ms_fusion, r.ms_loop,
-        total, d.surfels);
+        total, d.surfels, dense::TrackingFailureName(d.tracking.why));
     progress.Update(i + 1 - args.sparse.first);
   }
   progress.Finish();
@@ -158,7 +158,7 @@ int RunHybrid(const RunArgs& args) {
   }
   io::WriteTumTrajectory(out / "sparse_trajectory.tum", sparse_traj);
   const io::PointCloud cloud = dense::StableSurfelCloud(slam.map());
-  io::WritePly(out / "map.ply", cloud);
+  if (options.mode != pipeline::HybridMode::kSparse) io::WritePly(out / "map.ply", cloud);
   if (!args.no_render && !est.poses.empty()) {
     dense::WritePng(out / "render_final.png",
                     dense::RenderView(slam.map(), camera, est.poses.back(), {}));
