@@ -40,6 +40,7 @@ float DefaultStableConfidence(const io::DepthNoiseModel& noise) {
       return kStableConfidenceNetwork;
     case io::DepthNoiseKind::kConstant:
     case io::DepthNoiseKind::kStructuredLight:
+    case io::DepthNoiseKind::kExact:
       break;
   }
   return 10.0f;

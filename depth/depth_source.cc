@@ -134,10 +134,9 @@ class LidarSource : public DepthSource {
 class GroundTruthSource : public DepthSource {
  public:
   std::string Name() const override { return "gt"; }
-  // Exact up to float rounding; 5 mm stands for the surfel discs' own approximation of the
-  // surface (and keeps the metric 5 mm Huber threshold the tracker was tuned with).
+  // Exact up to float rounding: the surfel discs' own approximation of the surface remains.
   io::DepthNoiseModel Noise(const io::Sequence&) const override {
-    return io::DepthNoiseModel::Constant(0.005);
+    return io::DepthNoiseModel::Exact();
   }
   void CheckSequence(const io::Sequence& seq) const override {
     if (!seq.Has(io::Channel::kGroundTruthDepth)) {

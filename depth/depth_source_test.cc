@@ -122,7 +122,7 @@ TEST(DepthSource, EachSourceStatesItsNoiseModel) {
   o.source = "sensor";
   EXPECT_EQ(MakeDepthSource(o)->Noise(seq).kind, io::DepthNoiseKind::kStructuredLight);
   o.source = "gt";
-  EXPECT_EQ(MakeDepthSource(o)->Noise(seq).kind, io::DepthNoiseKind::kConstant);
+  EXPECT_EQ(MakeDepthSource(o)->Noise(seq).kind, io::DepthNoiseKind::kExact);
   o.source = "lidar";
   EXPECT_EQ(MakeDepthSource(o)->Noise(seq).kind, io::DepthNoiseKind::kConstant);
   o.source = "predicted";

@@ -17,6 +17,8 @@ std::string DepthNoiseKindName(DepthNoiseKind kind) {
       return "stereo";
     case DepthNoiseKind::kRelative:
       return "relative";
+    case DepthNoiseKind::kExact:
+      return "exact";
   }
   return "unknown";
 }
@@ -54,6 +56,7 @@ std::string DepthNoiseModel::Describe() const {
       out << c2 << "z^2";
       break;
     case DepthNoiseKind::kRelative:
+    case DepthNoiseKind::kExact:
       out << c1 << "z";
       break;
   }
@@ -104,6 +107,12 @@ DepthNoiseModel DepthNoiseModel::Relative(double k, double floor_m) {
   m.c1 = k;
   m.floor = floor_m;
   m.Check();
+  return m;
+}
+
+DepthNoiseModel DepthNoiseModel::Exact(double k, double floor_m) {
+  DepthNoiseModel m = Relative(k, floor_m);
+  m.kind = DepthNoiseKind::kExact;
   return m;
 }
 

@@ -5,14 +5,15 @@
 //   structured light (Kinect v1, Nguyen et al. 2012): 0.0012 + 0.0019 (z - 0.4)^2
 //   stereo: z^2 sigma_d / (f b)
 //   monocular network: k z (relative; k about the network's AbsRel)
-//   LiDAR, exact rendering: a small constant.
+//   LiDAR: a small constant; exact (rendered, ground-truth) depth: the surfel footprint's share,
+//   relative with a small k.
 #pragma once
 
 #include <string>
 
 namespace hsdslam::io {
 
-enum class DepthNoiseKind { kConstant, kStructuredLight, kStereo, kRelative };
+enum class DepthNoiseKind { kConstant, kStructuredLight, kStereo, kRelative, kExact };
 std::string DepthNoiseKindName(DepthNoiseKind kind);
 
 struct DepthNoiseModel {
@@ -36,6 +37,9 @@ struct DepthNoiseModel {
   static DepthNoiseModel StructuredLight();  // Kinect v1
   static DepthNoiseModel Stereo(double disparity_sigma_px, double focal_times_baseline_px_m);
   static DepthNoiseModel Relative(double k, double floor_m = 1e-3);
+  // Exact depth: what remains is how well a surfel disc (radius sqrt(2) z / f, about 0.4 % of z at
+  // 620 px) stands for the surface: 0.5 % of z, at least 5 mm.
+  static DepthNoiseModel Exact(double k = 0.005, double floor_m = 0.005);
 };
 
 }  // namespace hsdslam::io

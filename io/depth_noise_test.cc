@@ -37,6 +37,10 @@ TEST(DepthNoise, RelativeAndConstant) {
   EXPECT_DOUBLE_EQ(c.Sigma(50.0), 0.02);
   EXPECT_NE(r.Describe().find("relative"), std::string::npos);
   EXPECT_NE(c.Describe().find("constant"), std::string::npos);
+  const DepthNoiseModel e = DepthNoiseModel::Exact();
+  EXPECT_EQ(e.kind, DepthNoiseKind::kExact);
+  EXPECT_DOUBLE_EQ(e.Sigma(0.5), 0.005);
+  EXPECT_NEAR(e.Sigma(20.0), 0.1, 1e-12);
 }
 
 TEST(DepthNoise, CheckRejectsModelsThatFallWithRange) {

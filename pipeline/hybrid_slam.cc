@@ -277,6 +277,7 @@ void HybridSlam::ProcessDense(const cv::Mat& image, const cv::Mat& depth, Hybrid
   if (!init) {
     res->pose_source = d.tracked ? PoseSource::kDenseOnly : PoseSource::kNone;
     res->pose_reason = tie_now                      ? PoseReason::kTied
+                       : d.repeated_depth           ? PoseReason::kRepeatedDepth
                        : mode == HybridMode::kDense ? PoseReason::kModeDense
                                                     : PoseReason::kSparseLost;
     if (!has_map && d.tracked) res->pose_reason = PoseReason::kFirstFrame;

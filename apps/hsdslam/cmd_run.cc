@@ -41,6 +41,7 @@ struct RunArgs {
   float icp_max_rms = dense::TrackerOptions{}.max_icp_rms_sigma;
   std::string mode = pipeline::HybridModeName(pipeline::HybridSlamOptions{}.mode);
   float c_stable = 0.0f;  // 0: the depth source's default (dense::DefaultStableConfidence)
+  float w_rgb = 0.0f;     // ICP only by default (see TrackerOptions::w_rgb)
   int node_every = pipeline::LoopDeformationOptions().node_every_n_surfels;
   bool no_loops = false;
   bool no_deform = false;
@@ -78,7 +79,7 @@ int RunHybrid(const RunArgs& args) {
   options.sparse.loops.enabled = !args.no_loops;
   // The dense side as `hsdslam dense` runs it (ICP only: colour is not registered to depth on
   // every dataset; see TrackerOptions::w_rgb).
-  options.dense.tracker.w_rgb = 0.0f;
+  options.dense.tracker.w_rgb = args.w_rgb;
   options.dense.preprocess.max_depth = args.max_depth;
   options.dense.prediction_max_depth = args.max_depth;
   dense::ApplyDepthNoise(depth_source->Noise(*seq), &options.dense);
@@ -262,6 +263,10 @@ void AddRunCommand(CLI::App& app) {
                   "O (fuse at the sparse poses), H (dense refinement, loops do not bend the map), "
                   "H+L (the full system), dense (ElasticFusion alone), sparse (no map); "
                   "--no-deform makes H+L behave as H")
+      ->capture_default_str();
+  sub->add_option("--w-rgb", args->w_rgb,
+                  "Weight of the photometric term of the dense alignment (the paper's 0.1; only "
+                  "where colour is registered to depth, e.g. KITTI and rendered drives)")
       ->capture_default_str();
   sub->add_option("--stable-confidence", args->c_stable,
                   "Confidence at which a surfel is stable (0 = the depth source's default: 10 "
