@@ -21,8 +21,10 @@ bool SameBits(const cv::Mat& a, const cv::Mat& b) {
   return true;
 }
 
-// Stable threshold for network-like (relative) and stereo noise: measured on the loop render,
-// see docs/BENCHMARKS.md ("stable threshold").
+// Stable threshold for network-like (relative) and stereo noise: measured on the loop render
+// (300 frames, docs/BENCHMARKS.md): 2 / 3 / 5 give completeness 48 / 43 / 37 % within 0.25 m and
+// accuracy 0.211 / 0.201 / 0.195 m. Exact depth keeps 10: 3 helped at 620x188 but at 320x96 the
+// stable-only model then fails the covariance gate on most frames.
 constexpr float kStableConfidenceNetwork = 3.0f;
 
 TrackerOptions RefinerOptions(const DenseSlamOptions& o) {
