@@ -33,8 +33,11 @@ cv::Mat FitToCamera(cv::Mat depth, const geometry::PinholeCamera& cam) {
 
 class NetworkSource : public DepthSource {
  public:
-  explicit NetworkSource(const OnnxDepthOptions& o) : net_(o) {}
+  NetworkSource(const OnnxDepthOptions& o, double k) : net_(o), k_(k) {}
   std::string Name() const override { return "network"; }
+  io::DepthNoiseModel Noise(const io::Sequence&) const override {
+    return io::DepthNoiseModel::Relative(k_);
+  }
   void CheckSequence(const io::Sequence& seq) const override {
     if (net_.options().output == OutputKind::kDisparity && !(seq.Camera().fx() > 0)) {
       throw std::invalid_argument("network: disparity output needs the camera's fx");
@@ -51,13 +54,19 @@ class NetworkSource : public DepthSource {
 
  private:
   OnnxDepthNetwork net_;
+  double k_;
 };
 
 class StereoSource : public DepthSource {
  public:
-  explicit StereoSource(StereoOptions o) : options_(std::move(o)) { options_.Check(); }
+  StereoSource(StereoOptions o, double sigma_d) : options_(std::move(o)), sigma_d_(sigma_d) {
+    options_.Check();
+  }
   std::string Name() const override { return "stereo"; }
   io::FrameRequest Needs() const override { return {true, false}; }
+  io::DepthNoiseModel Noise(const io::Sequence& seq) const override {
+    return io::DepthNoiseModel::Stereo(sigma_d_, seq.Camera().fx() * seq.Baseline());
+  }
   void CheckSequence(const io::Sequence& seq) const override {
     if (!seq.Has(io::Channel::kRight) || !(seq.Baseline() > 0)) {
       throw std::invalid_argument("stereo depth needs a right camera, but " + seq.Root().string() +
@@ -77,12 +86,16 @@ class StereoSource : public DepthSource {
 
  private:
   StereoOptions options_;
+  double sigma_d_;
 };
 
 class SensorSource : public DepthSource {
  public:
   std::string Name() const override { return "sensor"; }
   io::FrameRequest Needs() const override { return {false, true}; }
+  io::DepthNoiseModel Noise(const io::Sequence&) const override {
+    return io::DepthNoiseModel::StructuredLight();
+  }
   void CheckSequence(const io::Sequence& seq) const override {
     if (!seq.Has(io::Channel::kDepth)) {
       throw std::invalid_argument("sensor depth: " + seq.Root().string() + " (" + seq.Format() +
@@ -100,6 +113,10 @@ class SensorSource : public DepthSource {
 class LidarSource : public DepthSource {
  public:
   std::string Name() const override { return "lidar"; }
+  // Range noise of a few centimetres plus the projection's edge errors.
+  io::DepthNoiseModel Noise(const io::Sequence&) const override {
+    return io::DepthNoiseModel::Constant(0.02);
+  }
   void CheckSequence(const io::Sequence& seq) const override {
     if (!seq.Has(io::Channel::kLidar) || !seq.T_cam_lidar()) {
       throw std::invalid_argument("lidar depth: " + seq.Root().string() + " (" + seq.Format() +
@@ -119,6 +136,10 @@ class LidarSource : public DepthSource {
 class GroundTruthSource : public DepthSource {
  public:
   std::string Name() const override { return "gt"; }
+  // Exact up to float rounding: the surfel discs' own approximation of the surface remains.
+  io::DepthNoiseModel Noise(const io::Sequence&) const override {
+    return io::DepthNoiseModel::Exact();
+  }
   void CheckSequence(const io::Sequence& seq) const override {
     if (!seq.Has(io::Channel::kGroundTruthDepth)) {
       throw std::invalid_argument("gt depth: " + seq.Root().string() + " (" + seq.Format() +
@@ -137,9 +158,12 @@ class GroundTruthSource : public DepthSource {
 // A folder of per-frame maps named like the frames' images.
 class FolderSource : public DepthSource {
  public:
-  FolderSource(std::string name, std::filesystem::path dir, double png_scale)
-      : name_(std::move(name)), dir_(std::move(dir)), png_scale_(png_scale) {}
+  FolderSource(std::string name, std::filesystem::path dir, double png_scale, double k)
+      : name_(std::move(name)), dir_(std::move(dir)), png_scale_(png_scale), k_(k) {}
   std::string Name() const override { return name_; }
+  io::DepthNoiseModel Noise(const io::Sequence&) const override {
+    return io::DepthNoiseModel::Relative(k_);
+  }
   void CheckSequence(const io::Sequence& seq) const override {
     const auto dir = Folder(seq);
     if (!std::filesystem::is_directory(dir)) {
@@ -170,6 +194,7 @@ class FolderSource : public DepthSource {
   std::string name_;
   std::filesystem::path dir_;
   double png_scale_;
+  double k_;
 };
 
 // Applies scale recovery to an up-to-scale source, with an optional metric reference source.
@@ -186,6 +211,7 @@ class ScaledSource : public DepthSource {
   io::FrameRequest Needs() const override {
     return reference_ ? inner_->Needs() | reference_->Needs() : inner_->Needs();
   }
+  io::DepthNoiseModel Noise(const io::Sequence& seq) const override { return inner_->Noise(seq); }
   void CheckSequence(const io::Sequence& seq) const override {
     inner_->CheckSequence(seq);
     if (reference_) reference_->CheckSequence(seq);
@@ -228,15 +254,19 @@ class ScaledSource : public DepthSource {
 };
 
 std::unique_ptr<DepthSource> MakeBase(const DepthSourceOptions& o) {
-  if (o.source == "network") return std::make_unique<NetworkSource>(o.network);
-  if (o.source == "stereo") return std::make_unique<StereoSource>(o.stereo);
+  if (o.source == "network") return std::make_unique<NetworkSource>(o.network, o.relative_sigma);
+  if (o.source == "stereo") {
+    return std::make_unique<StereoSource>(o.stereo, o.stereo_disparity_sigma_px);
+  }
   if (o.source == "sensor") return std::make_unique<SensorSource>();
   if (o.source == "lidar") return std::make_unique<LidarSource>();
   if (o.source == "gt") return std::make_unique<GroundTruthSource>();
   if (o.source == "predicted") {
-    return std::make_unique<FolderSource>("predicted", o.depth_dir, o.png_scale);
+    return std::make_unique<FolderSource>("predicted", o.depth_dir, o.png_scale, o.relative_sigma);
   }
-  if (o.source == "file") return std::make_unique<FolderSource>("file", o.depth_dir, o.png_scale);
+  if (o.source == "file") {
+    return std::make_unique<FolderSource>("file", o.depth_dir, o.png_scale, o.relative_sigma);
+  }
   throw std::invalid_argument("unknown depth source '" + o.source + "'");
 }
 
@@ -262,6 +292,12 @@ void DepthSourceOptions::Check() const {
     throw std::invalid_argument("depth source 'file' needs a folder (--depth-dir)");
   }
   if (!(png_scale > 0)) throw std::invalid_argument("png scale must be > 0");
+  if (!(relative_sigma > 0 && relative_sigma < 1)) {
+    throw std::invalid_argument("relative depth sigma must be in (0, 1)");
+  }
+  if (!(stereo_disparity_sigma_px > 0)) {
+    throw std::invalid_argument("stereo disparity sigma must be > 0");
+  }
   if (!scale_reference.empty() && scale_reference != "lidar" && scale_reference != "stereo") {
     throw std::invalid_argument("scale reference must be lidar or stereo, got '" + scale_reference +
                                 "'");
@@ -279,7 +315,7 @@ std::unique_ptr<DepthSource> MakeDepthSource(const DepthSourceOptions& options) 
     reference = std::make_unique<LidarSource>();
   } else if (options.scale.method == ScaleMethod::kSparse) {
     if (options.scale_reference == "stereo") {
-      reference = std::make_unique<StereoSource>(options.stereo);
+      reference = std::make_unique<StereoSource>(options.stereo, options.stereo_disparity_sigma_px);
     } else {
       // Empty reference name resolves to LiDAR here; the CLI picks stereo for scan-less data.
       reference = std::make_unique<LidarSource>();

@@ -27,26 +27,35 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(SparseSlamOptions, orb, tracking, mapping, lo
                                    depth_edge_threshold, depth_weight, deterministic)
 }  // namespace hsdslam::sparse
 
+namespace hsdslam::io {
+NLOHMANN_JSON_SERIALIZE_ENUM(DepthNoiseKind, {{DepthNoiseKind::kConstant, "constant"},
+                                              {DepthNoiseKind::kStructuredLight, "structured-light"},
+                                              {DepthNoiseKind::kStereo, "stereo"},
+                                              {DepthNoiseKind::kRelative, "relative"},
+                                              {DepthNoiseKind::kExact, "exact"}})
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(DepthNoiseModel, kind, c0, c1, c2, floor)
+}  // namespace hsdslam::io
+
 namespace hsdslam::dense {
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(SurfelMapOptions, block_size_m, c_stable, time_window)
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(PreprocessOptions, min_depth, max_depth, bilateral_radius,
                                    bilateral_sigma_space_px, bilateral_sigma_range_m)
-NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(FusionOptions, association_dist_m, association_dist_rel,
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(FusionOptions, noise, gate_sigmas, association_dist_m,
                                    association_angle_rad, confidence_sigma, radial_normaliser_px,
                                    new_surfel_stride, unstable_timeout, free_space_margin_m,
-                                   free_space_margin_rel, redundant_dist_factor,
-                                   redundant_angle_rad)
+                                   redundant_dist_factor, redundant_angle_rad)
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(TrackerOptions, iterations, convergence_eps, icp_max_dist_m,
-                                   icp_max_dist_rel, icp_max_angle_deg, icp_huber_m, w_rgb,
-                                   rgb_huber, rgb_max_depth_diff_m, rotation_prealign,
-                                   filtered_live_vertices, min_inlier_fraction, max_icp_rms_m,
-                                   max_cov_diag, max_translation_jump_m, max_rotation_jump_deg)
+                                   icp_max_dist_rel, icp_max_angle_deg, noise, icp_huber_sigma,
+                                   w_rgb, rgb_huber, rgb_max_depth_diff_m, rotation_prealign,
+                                   filtered_live_vertices, min_inlier_fraction, min_inlier_share,
+                                   max_icp_rms_sigma, require_lower_cost, max_cov_diag,
+                                   max_translation_jump_m, max_rotation_jump_deg)
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(DenseSlamOptions, map, preprocess, fusion, tracker,
                                    prediction_max_depth, stable_tracking_coverage,
                                    constant_velocity_prior, retry_from_previous_pose,
                                    bootstrap_forward_step_m, bootstrap_forward_steps,
                                    max_frames_extrapolated, skip_repeated_depth,
-                                   fuse_at_caller_pose)
+                                   fuse_at_caller_pose, refine_only_if_lower_cost)
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(DeformationGraphOptions, k, node_every_n_surfels, max_nodes,
                                    candidate_window, w_rot, w_reg, w_con, max_iterations,
                                    num_threads, min_mean_error_before, max_mean_error_after,
@@ -81,12 +90,18 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(GroundPlaneOptions, band_top, band_bottom, ba
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(ScaleRecoveryOptions, method, window, camera_height, max_depth,
                                    lidar_fit, ground)
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(DepthSourceOptions, source, network, stereo, depth_dir,
-                                   png_scale, scale, scale_reference)
+                                   png_scale, relative_sigma, stereo_disparity_sigma_px, scale,
+                                   scale_reference)
 }  // namespace hsdslam::depth
 
 namespace hsdslam::pipeline {
-NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(HybridSlamOptions, sparse, dense, deformation, deform_on_loops,
-                                   constraint_grid_cols, constraint_grid_rows)
+NLOHMANN_JSON_SERIALIZE_ENUM(HybridMode, {{HybridMode::kO, "O"},
+                                          {HybridMode::kH, "H"},
+                                          {HybridMode::kHL, "H+L"},
+                                          {HybridMode::kDense, "dense"},
+                                          {HybridMode::kSparse, "sparse"}})
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(HybridSlamOptions, mode, sparse, dense, deformation,
+                                   deform_on_loops, constraint_grid_cols, constraint_grid_rows)
 }  // namespace hsdslam::pipeline
 namespace hsdslam::pipeline {
 
@@ -143,6 +158,7 @@ void MergeJson(const nlohmann::json& j, const std::string& where, depth::DepthSo
 // A field added to an options struct changes its size: these fail until the field is listed above
 // (an unlisted field would silently keep its default through a configuration). Sizes of GCC 12 on
 // x86-64 (Debian 12, the supported platform).
+static_assert(sizeof(hsdslam::io::DepthNoiseModel) == 40, "a field was added: list it above");
 static_assert(sizeof(hsdslam::sparse::OrbExtractorOptions) == 32,
               "a field was added: list it above");
 static_assert(sizeof(hsdslam::sparse::TrackingOptions) == 56, "a field was added: list it above");
@@ -155,9 +171,9 @@ static_assert(sizeof(hsdslam::sparse::SparseSlamOptions) == 304,
               "a field was added: list it above");
 static_assert(sizeof(hsdslam::dense::SurfelMapOptions) == 12, "a field was added: list it above");
 static_assert(sizeof(hsdslam::dense::PreprocessOptions) == 20, "a field was added: list it above");
-static_assert(sizeof(hsdslam::dense::FusionOptions) == 44, "a field was added: list it above");
-static_assert(sizeof(hsdslam::dense::TrackerOptions) == 80, "a field was added: list it above");
-static_assert(sizeof(hsdslam::dense::DenseSlamOptions) == 192, "a field was added: list it above");
+static_assert(sizeof(hsdslam::dense::FusionOptions) == 80, "a field was added: list it above");
+static_assert(sizeof(hsdslam::dense::TrackerOptions) == 136, "a field was added: list it above");
+static_assert(sizeof(hsdslam::dense::DenseSlamOptions) == 280, "a field was added: list it above");
 static_assert(sizeof(hsdslam::dense::DeformationGraphOptions) == 80,
               "a field was added: list it above");
 static_assert(sizeof(hsdslam::depth::OnnxDepthOptions) == 224, "a field was added: list it above");
@@ -165,7 +181,7 @@ static_assert(sizeof(hsdslam::depth::StereoOptions) == 48, "a field was added: l
 static_assert(sizeof(hsdslam::depth::GroundPlaneOptions) == 80, "a field was added: list it above");
 static_assert(sizeof(hsdslam::depth::ScaleRecoveryOptions) == 112,
               "a field was added: list it above");
-static_assert(sizeof(hsdslam::depth::DepthSourceOptions) == 496,
+static_assert(sizeof(hsdslam::depth::DepthSourceOptions) == 512,
               "a field was added: list it above");
-static_assert(sizeof(hsdslam::pipeline::HybridSlamOptions) == 592,
+static_assert(sizeof(hsdslam::pipeline::HybridSlamOptions) == 688,
               "a field was added: list it above");

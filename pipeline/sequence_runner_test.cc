@@ -58,6 +58,9 @@ class FaultyDepth : public depth::DepthSource {
   std::set<size_t> missing, wrong_size, non_finite;
   std::string Name() const override { return "faulty"; }
   void CheckSequence(const io::Sequence&) const override {}
+  io::DepthNoiseModel Noise(const io::Sequence&) const override {
+    return io::DepthNoiseModel::Constant(0.01);
+  }
   depth::DepthMap ComputeFrame(const io::Sequence&, const io::Frame& f) override {
     if (missing.count(f.index) > 0) throw io::IoError("/fake/depth.png", "no such file");
     depth::DepthMap m;

@@ -348,6 +348,7 @@ HybridSystem::HybridSystem(const io::Sequence& seq, double baseline, VocabularyC
 std::vector<std::string> HybridSystem::Columns() const {
   return {"sparse_state",
           "pose_source",
+          "pose_reason",
           "dense_tracked",
           "fused",
           "keyframe",
@@ -358,7 +359,8 @@ std::vector<std::string> HybridSystem::Columns() const {
           "dense_prediction_ms",
           "dense_fusion_ms",
           "loop_ms",
-          "surfels"};
+          "surfels",
+          "dense_failure"};
 }
 
 FrameReport HybridSystem::Process(const io::Frame& frame, const cv::Mat& depth) {
@@ -369,7 +371,8 @@ FrameReport HybridSystem::Process(const io::Frame& frame, const cv::Mat& depth) 
   rep.status = SparseFrameStatus(r.sparse);
   if (rep.status == FrameStatus::kLost && d.tracked) rep.status = FrameStatus::kDenseOnly;
   status_[frame.index] = rep.status;
-  ++sources_[r.pose_source];
+  ++sources_[PoseSourceName(r.pose_source)];
+  ++reasons_[PoseReasonName(r.pose_reason)];
   const std::string state = sparse::TrackingStateName(r.sparse.state);
   ++states_[state];
   rep.T_world_cam = r.T_world_cam;
@@ -379,7 +382,8 @@ FrameReport HybridSystem::Process(const io::Frame& frame, const cv::Mat& depth) 
   t_dense_.push_back(r.ms_dense);
   t_total_.push_back(rep.process_ms);
   rep.columns = {state,
-                 CsvField(r.pose_source),
+                 PoseSourceName(r.pose_source),
+                 PoseReasonName(r.pose_reason),
                  d.tracked ? "1" : "0",
                  d.fused ? "1" : "0",
                  r.sparse.keyframe ? "1" : "0",
@@ -390,7 +394,8 @@ FrameReport HybridSystem::Process(const io::Frame& frame, const cv::Mat& depth) 
                  Ms(d.ms_prediction),
                  Ms(d.ms_fusion),
                  Ms(r.ms_loop),
-                 std::to_string(d.surfels)};
+                 std::to_string(d.surfels),
+                 dense::TrackingFailureName(d.tracking.why)};
   return rep;
 }
 
@@ -415,9 +420,10 @@ void HybridSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) co
   }
   io::WriteTumTrajectory(out / "sparse_trajectory.tum", sparse_traj);
   const io::PointCloud cloud = dense::StableSurfelCloud(slam_.map());
-  io::WritePly(out / "map.ply", cloud);
+  const bool has_map = slam_.options().mode != HybridMode::kSparse;
+  if (has_map) io::WritePly(out / "map.ply", cloud);  // mode sparse builds no map
   const std::vector<HybridFrameResult>& results = slam_.Results();
-  if (render_.enabled && !results.empty()) {
+  if (has_map && render_.enabled && !results.empty()) {
     WriteRenders(slam_.map(), seq_.Camera(), results.front().T_world_cam,
                  results.back().T_world_cam, out);
   }
@@ -427,7 +433,11 @@ void HybridSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) co
   s["system"] = "hybrid";
   s["depth_weight"] = slam_.options().sparse.depth_weight;
   s["vocabulary"] = VocabularyJson(vocabulary_);
+  s["mode"] = HybridModeName(slam_.options().mode);
+  s["depth_noise"] = slam_.options().dense.fusion.noise.Describe();
+  s["stable_confidence"] = slam_.options().dense.map.c_stable;
   s["pose_source"] = sources_;
+  s["pose_reason"] = reasons_;
   s["sparse_states"] = states_;
   s["keyframes"] = slam_.sparse().NumKeyFrames();
   s["surfels"] = slam_.map().size();

@@ -2,6 +2,7 @@
 // starts the dense frame-to-model alignment, the refined pose fuses the frame into the surfel
 // map, and sparse loop closures bend the map through a deformation graph.
 #include <memory>
+#include <optional>
 #include <stdexcept>
 #include <string>
 
@@ -25,7 +26,10 @@ struct RunArgs {
   std::string sequence;
   std::string out;
   float max_depth = dense::DenseSlamOptions{}.prediction_max_depth;
-  float icp_max_rms = dense::TrackerOptions{}.max_icp_rms_m;
+  float icp_max_rms = dense::TrackerOptions{}.max_icp_rms_sigma;
+  std::string mode = pipeline::HybridModeName(pipeline::HybridSlamOptions{}.mode);
+  float c_stable = 0.0f;  // 0: the depth source's default (dense::DefaultStableConfidence)
+  float w_rgb = 0.0f;     // ICP only by default (see TrackerOptions::w_rgb)
   int node_every = pipeline::LoopDeformationOptions().node_every_n_surfels;
   bool no_deform = false;
   bool no_render = false;
@@ -39,12 +43,15 @@ nlohmann::json HybridConfig(const RunArgs& args, const io::Sequence& seq) {
   const depth::DepthSourceOptions depth = ResolveDepthOptions(args.depth, seq);
   pipeline::HybridSlamOptions options;
   ApplySparseCliOptions(args.sparse, seq, depth.source, &options.sparse);
-  // The dense side as `hsdslam dense` runs it (ICP only: colour is not registered to depth on
-  // every dataset; see TrackerOptions::w_rgb).
-  options.dense.tracker.w_rgb = 0.0f;
+  const std::optional<pipeline::HybridMode> mode = pipeline::ParseHybridMode(args.mode);
+  if (!mode) throw std::invalid_argument("--mode must be O, H, H+L, dense or sparse");
+  options.mode = *mode;
+  // The dense side as `hsdslam dense` runs it (ICP only unless --w-rgb: colour is not registered
+  // to depth on every dataset; see TrackerOptions::w_rgb).
+  options.dense.tracker.w_rgb = args.w_rgb;
   options.dense.preprocess.max_depth = args.max_depth;
   options.dense.prediction_max_depth = args.max_depth;
-  options.dense.tracker.max_icp_rms_m = args.icp_max_rms;
+  options.dense.tracker.max_icp_rms_sigma = args.icp_max_rms;
   options.deform_on_loops = !args.no_deform;
   options.deformation.node_every_n_surfels = args.node_every;
   return {{"command", "run"},
@@ -53,6 +60,7 @@ nlohmann::json HybridConfig(const RunArgs& args, const io::Sequence& seq) {
           {"vocabulary", {{"file", args.sparse.vocab}, {"train_frames", args.sparse.vocab_frames}}},
           {"baseline", ResolvedBaseline(args.sparse, seq)},
           {"render", !args.no_render},
+          {"stable_confidence", args.c_stable},
           {"depth", pipeline::ToJson(depth)},
           {"hybrid", pipeline::ToJson(options)}};
 }
@@ -77,6 +85,10 @@ int RunHybrid(const RunArgs& args, const RunArgs& defaults) {
   if (args.out.empty()) throw std::invalid_argument("--out DIR is required");
   const std::unique_ptr<depth::DepthSource> depth_source = depth::MakeDepthSource(depth_options);
   depth_source->CheckSequence(*seq);
+  // The dense side's noise model (and so its stable threshold) follows the depth source.
+  dense::ApplyDepthNoise(depth_source->Noise(*seq), &options.dense);
+  const float c_stable = config.at("stable_confidence").get<float>();
+  if (c_stable > 0.0f) options.dense.map.c_stable = c_stable;
 
   const nlohmann::json& vocab_config = config.at("vocabulary");
   pipeline::VocabularyChoice vocab = pipeline::LoadOrTrainVocabulary(
@@ -104,9 +116,22 @@ void AddRunCommand(CLI::App& app) {
   AddSparseCliOptions(*sub, args->sparse);
   sub->add_option("--depth-cutoff", args->max_depth, "Fuse and track only depth up to this (m)")
       ->capture_default_str();
+  sub->add_option("--mode", args->mode,
+                  "O (fuse at the sparse poses), H (dense refinement, loops do not bend the map), "
+                  "H+L (the full system), dense (ElasticFusion alone), sparse (no map); "
+                  "--no-deform makes H+L behave as H")
+      ->capture_default_str();
+  sub->add_option("--w-rgb", args->w_rgb,
+                  "Weight of the photometric term of the dense alignment (the paper's 0.1; only "
+                  "where colour is registered to depth, e.g. KITTI and rendered drives)")
+      ->capture_default_str();
+  sub->add_option("--stable-confidence", args->c_stable,
+                  "Confidence at which a surfel is stable (0 = the depth source's default: 10 "
+                  "for sensor/LiDAR/gt, lower for network/predicted/stereo)")
+      ->capture_default_str();
   sub->add_option("--icp-max-rms", args->icp_max_rms,
-                  "Dense alignment fails above this ICP RMS residual (m); network depth, whose "
-                  "errors grow with distance, needs more than exact depth")
+                  "Dense alignment fails above this RMS of the ICP residuals, in standard "
+                  "deviations of the depth source's noise (--depth-sigma for network depth)")
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
   sub->add_option("--node-every", args->node_every,
