@@ -43,6 +43,8 @@ function(hsdslam_module name)
     add_executable(${name}_tests ${tests})
     target_link_libraries(${name}_tests PRIVATE hsdslam_${name} ${ARG_TEST_DEPS} hsdslam_testing
       GTest::gtest_main hsdslam_options)
+    # Test data beside the sources, found whatever the compiler makes of __FILE__.
+    target_compile_definitions(${name}_tests PRIVATE HSDSLAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
     gtest_discover_tests(${name}_tests DISCOVERY_TIMEOUT 60
       PROPERTIES ENVIRONMENT "HSDSLAM_SHARED=${HSDSLAM_SHARED_DIR}")
   endif()

@@ -41,7 +41,7 @@ std::vector<float> Sample(const cv::Mat& raw) {
 }
 
 std::filesystem::path ReferenceFile(const std::string& model) {
-  return std::filesystem::path(__FILE__).parent_path() / "testdata" / (model + ".ref.txt");
+  return std::filesystem::path(HSDSLAM_SOURCE_DIR) / "depth" / "testdata" / (model + ".ref.txt");
 }
 
 // Compares with the stored reference; HSDSLAM_UPDATE_REFERENCE=1 rewrites it from this run.
