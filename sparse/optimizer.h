@@ -33,8 +33,12 @@ struct LocalBAStats {
 // window (the keyframe and all its covisibles) grows with the map and so does each solve.
 struct LocalBAOptions {
   int iterations = 10;
-  int max_keyframes = 20;        // optimised: the keyframe and its best covisibles by weight
-  int max_fixed_keyframes = 20;  // held fixed: the observers of local points with most observations
+  // Optimised: the keyframe and its best covisibles by weight. Held fixed: the observers of local
+  // points with most observations. 30 each: on the default render (file depth, seed 1) 20 / 30 /
+  // 40 / unbounded gave t_rel 0.46 / 0.39 / 0.41 / 0.42 % (loop closing makes that spread mostly
+  // chance); 7-Scenes never exceeds 18 optimised and 15 fixed (docs/BENCHMARKS.md).
+  int max_keyframes = 30;
+  int max_fixed_keyframes = 30;
   // Wall-clock budget per solve (Ceres max_solver_time_in_seconds); 0 = none. A time budget makes
   // the result depend on the machine's speed, so deterministic runs leave it at 0 and are bounded
   // by iterations and window size alone.

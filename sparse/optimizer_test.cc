@@ -257,7 +257,8 @@ TEST(LocalBundleAdjustment, AbortFlagStopsEarly) {
 TEST(LocalBundleAdjustment, WindowStaysBoundedWhenEveryKeyFrameSeesEveryOther) {
   const auto calib = testing::TestCalibration();
   const auto scene = testing::RandomScene(400, 5);
-  LocalBAOptions bounded;  // defaults: 20 optimised, 20 fixed
+  LocalBAOptions bounded;
+  bounded.max_keyframes = bounded.max_fixed_keyframes = 20;
   LocalBAOptions unbounded;
   unbounded.max_keyframes = unbounded.max_fixed_keyframes = 1000;
   std::vector<double> bounded_obs, unbounded_obs;
