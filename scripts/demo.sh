@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The main job on the embedded default, no download: render the default driving sequence (a
-# town block driven twice), look at it, track it with the sparse RGB-D tracker fed by
+# town block driven twice), look at it, run the hybrid system on it (H+L: the sparse RGB-D
+# tracker's pose, refined against the surfel map, fusion, sparse loops bending the map) fed by
 # network-like predicted depth whose scale is recovered from the ground plane and the known
-# camera height, and evaluate the trajectory against the exact ground truth.
+# camera height, and evaluate the trajectory and the map against the exact ground truth.
 #   scripts/demo.sh [OUT_DIR]        (default out/demo)
 # Set DEMO_SIZE (default 620x188) or DEMO_FRAMES to change the rendering.
 set -euo pipefail
@@ -20,11 +21,14 @@ echo "=== 1/4 render the default sequence (preset loop, $SIZE) into $OUT"
 echo "=== 2/4 what it holds"
 "$HSDSLAM" info "$OUT" --json "$OUT/info.json" --contact-sheet "$OUT/contact_sheet.png"
 
-echo "=== 3/4 sparse tracking with predicted depth, ground-plane scale"
-"$HSDSLAM" sparse "$OUT" --depth predicted --scale ground --out "$OUT/sparse"
+echo "=== 3/4 the hybrid system (H+L) with predicted depth, ground-plane scale"
+"$HSDSLAM" run "$OUT" --depth predicted --scale ground --out "$OUT/run"
 
-echo "=== 4/4 trajectory accuracy against the ground truth"
-"$HSDSLAM" eval --gt "$OUT/poses/00.txt" --est "$OUT/sparse/trajectory.kitti" \
-  --json "$OUT/sparse/eval.json" --plot "$OUT/sparse/eval.png"
+echo "=== 4/4 trajectory and surface accuracy against the ground truth"
+"$HSDSLAM" eval --gt "$OUT/poses/00.txt" --est "$OUT/run/trajectory.kitti" \
+  --json "$OUT/run/eval.json" --plot "$OUT/run/eval.png"
+"$HSDSLAM" eval-surface --est "$OUT/run/map.ply" --ref "$OUT/sequences/00/surface.ply" \
+  --max-dist 1 --json "$OUT/run/surface.json"
 
-echo "done: see $OUT/contact_sheet.png, $OUT/sparse/eval.png and $OUT/sparse/summary.json"
+echo "done: see $OUT/contact_sheet.png, $OUT/run/eval.png, $OUT/run/render_birdseye.png and" \
+  "$OUT/run/summary.json"
