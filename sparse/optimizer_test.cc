@@ -251,6 +251,29 @@ TEST(LocalBundleAdjustment, AbortFlagStopsEarly) {
   EXPECT_LT((kfs[2]->T_cam_world().Translation() - before.Translation()).norm(), 0.02);
 }
 
+// Adds a keyframe at T_true (its estimate T_est) observing `scene`; the scene's points become map
+// points on first sight.
+std::shared_ptr<KeyFrame> AddObservingKeyFrame(Map& map, const testing::Scene& scene,
+                                               const std::shared_ptr<const Calibration>& calib,
+                                               const geometry::SE3& T_true,
+                                               const geometry::SE3& T_est, uint32_t seed,
+                                               std::map<int, std::shared_ptr<MapPoint>>* points) {
+  std::vector<int> point_of;
+  Frame frame(testing::ObserveScene(scene, T_true, calib, 0.5, true, seed, &point_of), seed, seed);
+  frame.T_cam_world = T_est;
+  auto kf = std::make_shared<KeyFrame>(map.NewKeyFrameId(), frame);
+  map.AddKeyFrame(kf);
+  for (size_t i = 0; i < point_of.size(); ++i) {
+    auto& mp = (*points)[point_of[i]];
+    if (!mp) {
+      mp = std::make_shared<MapPoint>(map.NewMapPointId(), scene.points[point_of[i]], kf->id());
+      map.AddMapPoint(mp);
+    }
+    map.AddObservation(mp, kf, static_cast<int>(i));
+  }
+  return kf;
+}
+
 // A camera turning in place: every keyframe sees every point, so ORB-SLAM's window (the keyframe
 // and all its covisibles) grows with the map. The bounded window must stay the same size, and so
 // must the solve (observations), however many keyframes the map holds.
@@ -269,20 +292,7 @@ TEST(LocalBundleAdjustment, WindowStaysBoundedWhenEveryKeyFrameSeesEveryOther) {
     for (int k = 0; k < num_kfs; ++k) {
       const geometry::SE3 T(geometry::SO3::Exp(Eigen::Vector3d(0, 0.002 * k, 0.001 * k)),
                             Eigen::Vector3d::Zero());
-      std::vector<int> point_of;
-      Frame frame(testing::ObserveScene(scene, T, calib, 0.5, true, 300 + k, &point_of), k, k);
-      frame.T_cam_world = T;
-      last = std::make_shared<KeyFrame>(map.NewKeyFrameId(), frame);
-      map.AddKeyFrame(last);
-      for (size_t i = 0; i < point_of.size(); ++i) {
-        auto& mp = points[point_of[i]];
-        if (!mp) {
-          mp = std::make_shared<MapPoint>(map.NewMapPointId(), scene.points[point_of[i]],
-                                          last->id());
-          map.AddMapPoint(mp);
-        }
-        map.AddObservation(mp, last, static_cast<int>(i));
-      }
+      last = AddObservingKeyFrame(map, scene, calib, T, T, 300 + k, &points);
     }
     for (const auto& kf : map.KeyFrames()) map.UpdateConnections(kf);
     LocalBAStats b, u;
@@ -313,21 +323,8 @@ TEST(LocalBundleAdjustment, StagedStepsMatchTheOneCallSolve) {
     std::shared_ptr<KeyFrame> last;
     for (int k = 0; k < 4; ++k) {
       const geometry::SE3 T(geometry::SO3(), Eigen::Vector3d(-0.3 * k, 0, 0));
-      std::vector<int> point_of;
-      Frame frame(testing::ObserveScene(scene, T, calib, 0.5, true, 40 + k, &point_of), k, k);
-      frame.T_cam_world =
-          k == 0 ? T : geometry::SE3(geometry::SO3(), Eigen::Vector3d(0.02, -0.01, 0)) * T;
-      last = std::make_shared<KeyFrame>(map.NewKeyFrameId(), frame);
-      map.AddKeyFrame(last);
-      for (size_t i = 0; i < point_of.size(); ++i) {
-        auto& mp = points[point_of[i]];
-        if (!mp) {
-          mp = std::make_shared<MapPoint>(map.NewMapPointId(), scene.points[point_of[i]],
-                                          last->id());
-          map.AddMapPoint(mp);
-        }
-        map.AddObservation(mp, last, static_cast<int>(i));
-      }
+      const geometry::SE3 offset(geometry::SO3(), Eigen::Vector3d(0.02, -0.01, 0));
+      last = AddObservingKeyFrame(map, scene, calib, T, k == 0 ? T : offset * T, 40 + k, &points);
     }
     for (const auto& kf : map.KeyFrames()) map.UpdateConnections(kf);
     return last;
