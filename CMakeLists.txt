@@ -11,6 +11,7 @@ endif()
 
 option(HSDSLAM_WERROR "Treat warnings as errors" OFF)
 option(HSDSLAM_SANITIZE "Build with AddressSanitizer + UndefinedBehaviorSanitizer" OFF)
+option(HSDSLAM_TSAN "Build with ThreadSanitizer (not together with HSDSLAM_SANITIZE)" OFF)
 option(HSDSLAM_BUILD_TESTS "Build the tests" ON)
 option(HSDSLAM_BUILD_BENCHMARKS "Build the Google benchmarks" ON)
 

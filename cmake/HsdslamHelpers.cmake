@@ -17,6 +17,13 @@ if(HSDSLAM_SANITIZE)
     -fno-sanitize-recover=undefined)
   target_link_options(hsdslam_options INTERFACE -fsanitize=address,undefined)
 endif()
+if(HSDSLAM_TSAN)
+  if(HSDSLAM_SANITIZE)
+    message(FATAL_ERROR "HSDSLAM_TSAN and HSDSLAM_SANITIZE cannot be combined (one runtime per binary)")
+  endif()
+  target_compile_options(hsdslam_options INTERFACE -fsanitize=thread -fno-omit-frame-pointer)
+  target_link_options(hsdslam_options INTERFACE -fsanitize=thread)
+endif()
 
 # Exported only because the static libraries name it as a link-only dependency: a consumer gets
 # none of its compile flags.

@@ -11,7 +11,7 @@ namespace hsdslam::testing {
 
 // Sanitizer builds run several times slower; heavy system tests shrink their workload there while
 // the Release run keeps the full check.
-#if defined(__SANITIZE_ADDRESS__)
+#if defined(__SANITIZE_ADDRESS__) || defined(__SANITIZE_THREAD__)
 inline constexpr bool kSanitizerBuild = true;
 #else
 inline constexpr bool kSanitizerBuild = false;
