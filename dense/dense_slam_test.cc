@@ -56,6 +56,7 @@ TEST(DenseSlam, TracksSyntheticSequenceAndNeverFusesFailedFrames) {
   testing::BoxRoom room;
   const geometry::PinholeCamera cam(160, 120, 80, 80, 79.5, 59.5);
   DenseSlamOptions opts;
+  opts.tracker.w_rgb = 0.1f;  // written with the photometric term (ElasticFusion's weight)
   // Exact depth needs no denoising; the bilateral filter would tilt the normals of the steep walls
   // at this low resolution by a few millimetres' worth of error.
   opts.preprocess.bilateral_radius = 0;
@@ -92,6 +93,7 @@ TEST(DenseSlam, VelocityPriorAndRepeatedDepthFrames) {
   testing::BoxRoom room;
   const geometry::PinholeCamera cam(160, 120, 80, 80, 79.5, 59.5);
   DenseSlamOptions opts;
+  opts.tracker.w_rgb = 0.1f;  // written with the photometric term (ElasticFusion's weight)
   opts.preprocess.bilateral_radius = 0;
   DenseSlam slam(cam, opts);
   cv::Mat depth, bgr, last_depth;
@@ -229,6 +231,7 @@ TEST(DenseSlam, DeformMovesTheMapAndTheLastPose) {
   testing::BoxRoom room;
   const geometry::PinholeCamera cam(160, 120, 80, 80, 79.5, 59.5);
   DenseSlamOptions opts;
+  opts.tracker.w_rgb = 0.1f;  // written with the photometric term (ElasticFusion's weight)
   opts.preprocess.bilateral_radius = 0;
   DenseSlam slam(cam, opts);
   for (int k = 0; k < 4; ++k) {

@@ -1,5 +1,6 @@
 // Frame-to-model tracking: joint point-to-plane ICP and photometric alignment of a live RGB-D
-// frame against the model prediction rendered at the previous pose (ALGORITHMS.md section 7).
+// frame against the model prediction rendered at the previous pose (the tracking of
+// ElasticFusion: Whelan et al., RSS 2015 and IJRR 2016).
 #pragma once
 
 #include <Eigen/Core>
@@ -37,11 +38,11 @@ struct TrackerOptions {
   float icp_huber_sigma = 1.0f;
   // E = sum r_icp^2 + w_rgb * sum huber(r_rgb), intensities in [0, 1]. This is one consistent
   // cost; ElasticFusion's code instead scales the ICP Hessian by w^2 but its gradient by w. The
-  // photometric term keeps geometrically degenerate scenes (flat walls, corridors) from sliding;
-  // `hsdslam dense` turns it off by default, because on 7-Scenes (colour not registered to depth)
+  // photometric term keeps geometrically degenerate scenes (flat walls, corridors) from sliding,
+  // but it is off by default (ElasticFusion uses 0.1): on 7-Scenes (colour not registered to depth)
   // and on the rendered drives (exposure drift, vignetting, blur) it biased the pose, having no
   // brightness model (7-Scenes ATE 0.0429 m at 0.1, 0.0347 m at 0; docs/BENCHMARKS.md).
-  float w_rgb = 0.1f;
+  float w_rgb = 0.0f;
   float rgb_huber = 0.1f;
   float rgb_max_depth_diff_m = 0.07f;  // occlusion gate between warped and model depth
   bool rotation_prealign = false;      // rotation-only photometric alignment at level 2 first

@@ -1,10 +1,10 @@
 #include "dense/render.h"
 
-#include <cmath>
-#include <stdexcept>
-
 #include <gtest/gtest.h>
+
+#include <cmath>
 #include <opencv2/imgcodecs.hpp>
+#include <stdexcept>
 
 #include "dense/dense_slam.h"
 #include "dense/test_scene.h"
@@ -125,6 +125,7 @@ TEST(Render, ViewFromTheLastPoseReproducesTheImage) {
   testing::BoxRoom room;
   const geometry::PinholeCamera cam(160, 120, 80, 80, 79.5, 59.5);
   DenseSlamOptions opts;
+  opts.tracker.w_rgb = 0.1f;  // written with the photometric term (ElasticFusion's weight)
   opts.preprocess.bilateral_radius = 0;
   DenseSlam slam(cam, opts);
   SE3 T;

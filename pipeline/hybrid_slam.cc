@@ -124,10 +124,26 @@ std::vector<dense::DeformationConstraint> LoopConstraints(
   return out;
 }
 
+dense::DenseSlamOptions HybridDenseOptions() {
+  dense::DenseSlamOptions o;
+  // The sparse pose is trusted where the dense alignment fails (which includes moving the sparse
+  // pose beyond the tracker's jump limits), so a frame is always fused where its output pose says.
+  o.fuse_at_caller_pose = true;
+  // Refinement that never hurts: the dense pose replaces the sparse one only when it does not
+  // raise the joint cost against the model (and passes the gates).
+  o.refine_only_if_lower_cost = true;
+  return o;
+}
+
 void HybridSlamOptions::Check() const {
   sparse.Check();
   dense.Check();
   deformation.Check();
+  if (!dense.fuse_at_caller_pose || !dense.refine_only_if_lower_cost) {
+    throw std::invalid_argument(
+        "pipeline: the hybrid system needs dense.fuse_at_caller_pose and "
+        "dense.refine_only_if_lower_cost (see HybridDenseOptions)");
+  }
   if (constraint_grid_cols < 1 || constraint_grid_rows < 1) {
     throw std::invalid_argument("pipeline: the constraint grid needs at least 1 x 1 cells");
   }
@@ -137,12 +153,6 @@ HybridSlam::HybridSlam(const geometry::PinholeCamera& camera, double baseline,
                        std::shared_ptr<const sparse::Vocabulary> vocabulary,
                        HybridSlamOptions options)
     : options_(std::move(options)), camera_(camera) {
-  // The sparse pose is trusted where the dense alignment fails (which includes moving the sparse
-  // pose beyond the tracker's jump limits), so a frame is always fused where its output pose says.
-  options_.dense.fuse_at_caller_pose = true;
-  // Refinement that never hurts: the dense pose replaces the sparse one only when it does not
-  // raise the joint cost against the model (and passes the gates).
-  options_.dense.refine_only_if_lower_cost = true;
   options_.Check();
   dense_ = std::make_unique<dense::DenseSlam>(camera, options_.dense);
   sparse_ = std::make_unique<sparse::SparseSlam>(camera, baseline, std::move(vocabulary),

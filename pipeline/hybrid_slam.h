@@ -33,6 +33,10 @@ namespace hsdslam::pipeline {
 // total residual, which grows with the number of constraints.
 dense::DeformationGraphOptions LoopDeformationOptions();
 
+// The dense options of the hybrid system: DenseSlamOptions with fuse_at_caller_pose and
+// refine_only_if_lower_cost on (HybridSlamOptions::Check() rejects either off).
+dense::DenseSlamOptions HybridDenseOptions();
+
 // The paper's configurations on one system:
 //   kO      the dense map is fused at the sparse poses (no dense tracking);
 //   kH      the sparse pose starts the dense alignment; sparse loops re-anchor the dense tracking
@@ -50,7 +54,7 @@ struct HybridSlamOptions {
   sparse::SparseSlamOptions sparse;
   // A dense refinement that moves the sparse pose further than the tracker's jump limits
   // (dense.tracker.max_*_jump_*) counts as failed, and the frame is fused at the sparse pose.
-  dense::DenseSlamOptions dense;
+  dense::DenseSlamOptions dense = HybridDenseOptions();
   dense::DeformationGraphOptions deformation = LoopDeformationOptions();
   // false: a sparse loop only re-anchors the dense tracking (the map is not bent); mode kH
   // implies it.

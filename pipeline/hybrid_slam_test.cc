@@ -27,6 +27,13 @@ TEST(HybridSlamOptions, RejectsBadValues) {
   o = HybridSlamOptions{};
   o.sparse.depth_weight = -1.0;
   EXPECT_THROW(o.Check(), std::invalid_argument);
+  // The hybrid system fuses at the sparse pose where the refinement fails; off is a contradiction.
+  o = HybridSlamOptions{};
+  o.dense.fuse_at_caller_pose = false;
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+  o = HybridSlamOptions{};
+  o.dense.refine_only_if_lower_cost = false;
+  EXPECT_THROW(o.Check(), std::invalid_argument);
 }
 
 TEST(LoopConstraints, CarryEachKeyFramesSamplesFromItsDensePoseToItsCorrectedPose) {

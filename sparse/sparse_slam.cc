@@ -18,6 +18,12 @@ void SparseSlamOptions::Check() const {
   if (mapping.staged) {
     throw std::invalid_argument("sparse: mapping.staged follows ba_lag_frames; do not set it");
   }
+  // loops.deterministic follows `deterministic`; its default (true) is overridden, but a false
+  // asked for beside a deterministic tracker contradicts it.
+  if (deterministic && !loops.deterministic) {
+    throw std::invalid_argument(
+        "sparse: loops.deterministic follows deterministic; set deterministic = false instead");
+  }
   if (!(depth_edge_threshold >= 0)) {
     throw std::invalid_argument("sparse: depth_edge_threshold must be >= 0");
   }
@@ -43,9 +49,8 @@ SparseSlam::SparseSlam(const geometry::PinholeCamera& camera, double baseline,
   options_.loops.deterministic = options_.deterministic;
   loop_closing_ = std::make_unique<LoopClosing>(options_.loops, *map_, *database_);
   loop_closing_->SetLocalMapping(local_mapping_.get());
-  local_mapping_->SetKeyFrameObserver([this](const std::shared_ptr<KeyFrame>& kf) {
-    loop_closing_->InsertKeyFrame(kf);
-  });
+  local_mapping_->SetKeyFrameObserver(
+      [this](const std::shared_ptr<KeyFrame>& kf) { loop_closing_->InsertKeyFrame(kf); });
   tracking_ = std::make_unique<Tracking>(options_.tracking, vocabulary_, *map_, *database_,
                                          *local_mapping_);
 }

@@ -25,7 +25,7 @@ struct SparseSlamOptions {
   OrbExtractorOptions orb;
   TrackingOptions tracking;
   LocalMappingOptions mapping;
-  LoopClosingOptions loops;  // loops.deterministic follows `deterministic`
+  LoopClosingOptions loops;  // loops.deterministic follows `deterministic` (false alone: error)
   // Deterministic mode: a loop's global BA is merged at the first frame this many frames after the
   // loop keyframe's (waiting for it there if needed), so the result does not depend on timing.
   size_t global_ba_merge_frames = 20;

@@ -71,6 +71,11 @@ TEST(SparseSlam, OptionsAreChecked) {
   o.mapping.staged = true;  // follows ba_lag_frames
   EXPECT_THROW(o.Check(), std::invalid_argument);
   o = SparseSlamOptions{};
+  o.loops.deterministic = false;  // contradicts deterministic = true
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+  o.deterministic = false;
+  EXPECT_NO_THROW(o.Check());
+  o = SparseSlamOptions{};
   o.mapping.ba.max_keyframes = 1;
   EXPECT_THROW(o.Check(), std::invalid_argument);
   LocalMappingOptions lm;

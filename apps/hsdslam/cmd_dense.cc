@@ -28,7 +28,7 @@ struct DenseArgs {
   size_t first = 0;
   // The library's defaults (the reasons are in dense/frame_to_model_tracker.h, dense_slam.h).
   float max_depth = dense::DenseSlamOptions{}.prediction_max_depth;
-  float w_rgb = 0.0f;  // ICP only: see TrackerOptions::w_rgb
+  float w_rgb = dense::TrackerOptions{}.w_rgb;  // ICP only: see TrackerOptions::w_rgb
   float icp_dist = dense::TrackerOptions{}.icp_max_dist_m;
   float icp_dist_rel = dense::TrackerOptions{}.icp_max_dist_rel;
   float icp_huber = dense::TrackerOptions{}.icp_huber_sigma;

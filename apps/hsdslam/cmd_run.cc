@@ -29,7 +29,7 @@ struct RunArgs {
   float icp_max_rms = dense::TrackerOptions{}.max_icp_rms_sigma;
   std::string mode = pipeline::HybridModeName(pipeline::HybridSlamOptions{}.mode);
   float c_stable = 0.0f;  // 0: the depth source's default (dense::DefaultStableConfidence)
-  float w_rgb = 0.0f;     // ICP only by default (see TrackerOptions::w_rgb)
+  float w_rgb = dense::TrackerOptions{}.w_rgb;  // ICP only by default (TrackerOptions::w_rgb)
   int node_every = pipeline::LoopDeformationOptions().node_every_n_surfels;
   bool no_deform = false;
   bool no_render = false;

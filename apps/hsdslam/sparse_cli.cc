@@ -65,6 +65,7 @@ void ApplySparseCliOptions(const SparseCliOptions& cli, const io::Sequence& seq,
   options->depth_edge_threshold = cli.depth_edge;
   options->tracking.fps = seq.RateHz() > 0 ? seq.RateHz() : 30.0;
   options->deterministic = !cli.free_running;
+  options->loops.deterministic = options->deterministic;  // so --print-config shows what runs
   options->loops.enabled = !cli.no_loops;
   options->depth_weight =
       cli.depth_weight > 0 ? cli.depth_weight : pipeline::DefaultDepthWeight(depth_source);
