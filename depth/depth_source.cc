@@ -1,5 +1,6 @@
 #include "depth/depth_source.h"
 
+#include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
 #include <cmath>
@@ -23,12 +24,28 @@ DepthMap Invalid(const geometry::PinholeCamera& cam) {
   return m;
 }
 
-// Maps from other tools may come at another resolution; nearest keeps invalid pixels invalid.
-cv::Mat FitToCamera(cv::Mat depth, const geometry::PinholeCamera& cam) {
-  if (depth.cols == cam.width() && depth.rows == cam.height()) return depth;
-  cv::Mat out;
-  cv::resize(depth, out, cv::Size(cam.width(), cam.height()), 0, 0, cv::INTER_NEAREST);
-  return out;
+// Maps from other tools may come at another resolution (a network's): they are resized, nearest
+// keeping invalid pixels invalid. A map of another aspect ratio (beyond 2 %, which covers the
+// rounding of a network's input size) is not a map of this image: the frame gets no depth.
+DepthMap FitToCamera(cv::Mat depth, const geometry::PinholeCamera& cam) {
+  DepthMap m;
+  if (depth.cols == cam.width() && depth.rows == cam.height()) {
+    m.depth = std::move(depth);
+    return m;
+  }
+  const double aspect_ratio = depth.empty() ? 0.0
+                                            : (static_cast<double>(depth.cols) * cam.height()) /
+                                                  (static_cast<double>(depth.rows) * cam.width());
+  if (std::abs(aspect_ratio - 1.0) > 0.02) {
+    m = Invalid(cam);
+    m.warnings.push_back(
+        fmt::format("depth: a {}x{} map does not fit the {}x{} camera (frame "
+                    "processed without depth)",
+                    depth.cols, depth.rows, cam.width(), cam.height()));
+    return m;
+  }
+  cv::resize(depth, m.depth, cv::Size(cam.width(), cam.height()), 0, 0, cv::INTER_NEAREST);
+  return m;
 }
 
 class NetworkSource : public DepthSource {
@@ -46,9 +63,8 @@ class NetworkSource : public DepthSource {
   DepthMap ComputeFrame(const io::Sequence& seq, const io::Frame& frame) override {
     const cv::Mat& img = frame.color.empty() ? frame.gray : frame.color;
     NetworkOutput out = net_.Infer(img, seq.Camera().fx());
-    DepthMap m;
-    m.depth = FitToCamera(out.depth, seq.Camera());
-    m.valid = out.valid;
+    DepthMap m = FitToCamera(out.depth, seq.Camera());
+    m.valid = m.valid && out.valid;
     return m;
   }
 
@@ -104,9 +120,7 @@ class SensorSource : public DepthSource {
   }
   DepthMap ComputeFrame(const io::Sequence& seq, const io::Frame& frame) override {
     if (frame.depth.empty()) return Invalid(seq.Camera());
-    DepthMap m;
-    m.depth = FitToCamera(frame.depth, seq.Camera());
-    return m;
+    return FitToCamera(frame.depth, seq.Camera());
   }
 };
 
@@ -149,9 +163,7 @@ class GroundTruthSource : public DepthSource {
   DepthMap ComputeFrame(const io::Sequence& seq, const io::Frame& frame) override {
     auto gt = seq.LoadGroundTruthDepth(frame.index);
     if (!gt || gt->empty()) return Invalid(seq.Camera());
-    DepthMap m;
-    m.depth = FitToCamera(*gt, seq.Camera());
-    return m;
+    return FitToCamera(*gt, seq.Camera());
   }
 };
 
@@ -180,9 +192,7 @@ class FolderSource : public DepthSource {
       spdlog::warn("{}: no depth map for frame {} in {}", name_, stem, dir.string());
       return Invalid(seq.Camera());
     }
-    DepthMap m;
-    m.depth = FitToCamera(ReadDepthFile(*file, png_scale_), seq.Camera());
-    return m;
+    return FitToCamera(ReadDepthFile(*file, png_scale_), seq.Camera());
   }
 
  private:
@@ -224,6 +234,7 @@ class ScaledSource : public DepthSource {
     if (reference_) {
       DepthMap r = reference_->ComputeFrame(seq, frame);
       if (r.valid) ref = r.depth;
+      for (std::string& w : r.warnings) m.warnings.push_back("reference " + std::move(w));
     }
     if (!m.valid) {
       // Keep the history untouched: an invalid frame has no depth to scale.

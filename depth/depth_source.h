@@ -22,7 +22,8 @@ struct DepthMap {
   cv::Mat depth;       // CV_32FC1 metres at the camera size, 0 = invalid
   cv::Mat confidence;  // CV_32FC1 in [0, 1] where the source knows it; empty otherwise
   bool valid = true;   // false: the source has nothing for this frame (depth is then all 0)
-  std::optional<FrameScale> scale;  // set by scale recovery
+  std::optional<FrameScale> scale;    // set by scale recovery
+  std::vector<std::string> warnings;  // what went wrong with this frame's depth (frames.csv)
 };
 
 class DepthSource {

@@ -70,6 +70,16 @@ TEST(DepthSource, FileFolderReadsPngNpyAndPfm) {
   // A frame without a file is marked invalid, not a crash.
   std::filesystem::remove(dir / "000001.npy");
   EXPECT_FALSE(src->Compute(seq, 1).valid);
+  EXPECT_TRUE(b.warnings.empty());  // the half-size map has the camera's aspect ratio
+  // A map of another shape is not this image's: no depth, and a warning that names both sizes.
+  WriteNpy(dir / "000001.npy", cv::Mat(7, 9, CV_32F, cv::Scalar(9.0f)));
+  const DepthMap odd = src->Compute(seq, 1);
+  EXPECT_FALSE(odd.valid);
+  ASSERT_EQ(odd.depth.size(), cv::Size(8, 6));
+  EXPECT_EQ(cv::countNonZero(odd.depth), 0);
+  ASSERT_EQ(odd.warnings.size(), 1u);
+  EXPECT_NE(odd.warnings[0].find("9x7"), std::string::npos) << odd.warnings[0];
+  EXPECT_NE(odd.warnings[0].find("8x6"), std::string::npos) << odd.warnings[0];
   // An 8-bit PNG is not a depth map; the error names the file.
   cv::imwrite((dir / "000000.png").string(), cv::Mat(6, 8, CV_8U, cv::Scalar(1)));
   try {

@@ -179,7 +179,7 @@ Inputs LoadInputs(const io::Sequence& seq, depth::DepthSource& source, size_t i,
   auto t0 = Clock::now();
   try {
     in.frame = seq.LoadFrame(i, source.Needs());  // decode only what the depth source reads
-  } catch (const std::exception& e) {  // io::IoError, or a decoder's cv::Exception
+  } catch (const std::exception& e) {             // io::IoError, or a decoder's cv::Exception
     warnings->push_back(fmt::format("unreadable: {} (skipped)", e.what()));
   }
   in.load_ms = io::MsSince(t0);
@@ -188,6 +188,7 @@ Inputs LoadInputs(const io::Sequence& seq, depth::DepthSource& source, size_t i,
   try {
     depth::DepthMap dm = source.ComputeFrame(seq, *in.frame);
     if (dm.valid) in.depth = dm.depth;
+    warnings->insert(warnings->end(), dm.warnings.begin(), dm.warnings.end());
   } catch (const std::exception& e) {  // an unreadable depth file or LiDAR scan: no depth
     warnings->push_back(fmt::format("depth: {} (frame processed without depth)", e.what()));
   }

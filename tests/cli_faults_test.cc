@@ -96,7 +96,7 @@ TEST_F(CliFaults, BadImagesAndDepthFilesAreSkippedOrTrackedWithoutDepth) {
   ExpectValidOutputs(out, kFrames);
   const std::vector<std::string> status = Statuses(out / "frames.csv");
   ASSERT_EQ(status.size(), static_cast<size_t>(kFrames));
-  EXPECT_EQ(status[5], "skipped");   // the image cannot be decoded
+  EXPECT_EQ(status[5], "skipped");  // the image cannot be decoded
   // The sequence's own depth file is broken, but --depth predicted never reads it (the runner loads
   // only what the depth source needs: io::FrameRequest).
   EXPECT_NE(status[8], "skipped");
@@ -104,6 +104,9 @@ TEST_F(CliFaults, BadImagesAndDepthFilesAreSkippedOrTrackedWithoutDepth) {
   EXPECT_NE(status[11], "skipped");  // missing predicted depth: likewise
   const nlohmann::json s = ReadJson(out / "summary.json");
   EXPECT_EQ(s["frames_skipped"].get<int>(), 1);
+  // The 9x7 map is not stretched over the 320x96 image: the one depth warning of the run.
+  EXPECT_EQ(s["warnings"].value("depth", 0), 1) << s["warnings"].dump();
+  EXPECT_NE(r.output.find("9x7 map does not fit the 320x96 camera"), std::string::npos) << r.output;
   for (int i = 13; i <= 15; ++i) EXPECT_EQ(status[i], "lost") << i;  // nothing to track
   EXPECT_EQ(status[0], "tracked");
   // Honest counts: the summary, frames.csv and trajectory.tum agree; lost frames are not in the
