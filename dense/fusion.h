@@ -1,5 +1,6 @@
 // Input preprocessing (depth range cut, bilateral filter, vertex/normal maps) and the fusion of
-// one RGB-D frame into the surfel map (ElasticFusion-style, see ALGORITHMS.md section 6).
+// one RGB-D frame into the surfel map (ElasticFusion-style: Whelan et al., RSS 2015,
+// after the point-based fusion of Keller et al., 3DV 2013).
 #pragma once
 
 #include <opencv2/core.hpp>

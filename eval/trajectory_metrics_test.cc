@@ -1,11 +1,11 @@
 #include "eval/trajectory_metrics.h"
 
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <fstream>
-#include <random>
-
-#include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
+#include <random>
 
 #include "io/error.h"
 #include "tests/testing.h"
@@ -289,8 +289,7 @@ TEST(TrajectoryMetrics, FilesAndFormatsChooseTheAssociation) {
   TrajectoryEvalOptions o;
   o.association = f.association;
   EXPECT_NEAR(EvaluateTrajectory(f.gt, f.est, o).ate.stats.rmse, 0.0, 1e-6);
-  EXPECT_THROW(ReadTrajectoryFiles(dir / "gt.txt", dir / "gt.txt", FileFormat::kTum),
-               io::IoError);
+  EXPECT_THROW(ReadTrajectoryFiles(dir / "gt.txt", dir / "gt.txt", FileFormat::kTum), io::IoError);
 }
 
 TEST(TrajectoryMetrics, JsonHasTheDocumentedPaths) {
@@ -302,9 +301,9 @@ TEST(TrajectoryMetrics, JsonHasTheDocumentedPaths) {
   o.association = Association::kByIndex;
   o.alignment = Alignment::kSim3;
   const nlohmann::json j = ToJson(EvaluateTrajectory(gt, est, o));
-  for (const char* path : {"/ate/rmse", "/ate/mean", "/ate/median", "/ate/max",
-                           "/rpe/trans_rmse", "/rpe/rot_rmse_deg", "/kitti/t_rel", "/kitti/r_rel",
-                           "/kitti/per_length", "/align/scale", "/pairs"}) {
+  for (const char* path :
+       {"/ate/rmse", "/ate/mean", "/ate/median", "/ate/max", "/rpe/trans_rmse", "/rpe/rot_rmse_deg",
+        "/kitti/t_rel", "/kitti/r_rel", "/kitti/per_length", "/align/scale", "/pairs"}) {
     EXPECT_TRUE(j.contains(nlohmann::json::json_pointer(path))) << path;
   }
   EXPECT_EQ(j["pairs"], 1200);
@@ -315,8 +314,8 @@ TEST(TrajectoryMetrics, JsonHasTheDocumentedPaths) {
   EXPECT_GT(j["kitti"]["per_length"][0]["pairs"].get<int>(), 0);
 }
 
-// Reference values of ../shared/docs/REFERENCE-METRICS.md (an independent implementation), to 4
-// digits.
+// Reference values computed by an independent implementation (recorded with the data sets, in
+// ../shared/docs/REFERENCE-METRICS.md, outside this repository), to 4 digits.
 void ExpectSig4(double actual, double expected, const char* what) {
   EXPECT_NEAR(actual, expected, 5e-4 * std::abs(expected)) << what;
 }
@@ -359,9 +358,8 @@ TEST(TrajectoryMetricsGolden, Kitti00OrbSlam) {
 TEST(TrajectoryMetricsGolden, TumFreiburg1XyzRgbdSlam) {
   const auto dir = testing::SharedData("reference-trajectories/evo");
   HSDSLAM_REQUIRE_DATA(dir / "freiburg1_xyz-rgbdslam.txt");
-  const TrajectoryFiles f = ReadTrajectoryFiles(dir / "freiburg1_xyz-groundtruth.txt",
-                                                dir / "freiburg1_xyz-rgbdslam.txt",
-                                                FileFormat::kAuto);
+  const TrajectoryFiles f = ReadTrajectoryFiles(
+      dir / "freiburg1_xyz-groundtruth.txt", dir / "freiburg1_xyz-rgbdslam.txt", FileFormat::kAuto);
   ASSERT_EQ(f.association, Association::kByTimestamp);
   TrajectoryEvalOptions o;
   o.association = f.association;

@@ -1,7 +1,6 @@
 // The per-pixel noise of a depth map: sigma(z), the standard deviation of a depth measurement at
 // range z, stated by each depth source and read by the dense half (fusion gates and weights,
-// tracking residual whitening). One quadratic in z covers the usual models
-// (ALGORITHMS.md section 13):
+// tracking residual whitening). One quadratic in z covers the usual models:
 //   structured light (Kinect v1, Nguyen et al. 2012): 0.0012 + 0.0019 (z - 0.4)^2
 //   stereo: z^2 sigma_d / (f b)
 //   monocular network: k z (relative; k about the network's AbsRel)
