@@ -16,10 +16,11 @@ elif [ "${SANITIZE:-0}" = "thread" ]; then
   export BUILD_DIR=${BUILD_DIR:-build-tsan}
   export CMAKE_ARGS="-DHSDSLAM_WERROR=ON -DHSDSLAM_TSAN=ON -DHSDSLAM_BUILD_BENCHMARKS=OFF ${CMAKE_ARGS:-}"
   # TBB is not built with TSan, so the joins of its worker threads are invisible to it and every
-  # parallel_for would be reported. On one CPU TBB (and Embree, OpenCV on it) starts no workers;
+  # parallel_for would be reported. On one CPU, TBB (so Embree and OpenCV) starts no workers;
   # our own threads (local mapping, loop closing) still interleave, which is what TSan checks.
   # scripts/tsan.supp names what the other uninstrumented libraries report.
   LAUNCH="taskset -c 0"
+  export OMP_NUM_THREADS=1  # likewise for OpenMP (libgomp) inside CHOLMOD, under Ceres
   export TSAN_OPTIONS=${TSAN_OPTIONS:-halt_on_error=1:second_deadlock_stack=1:history_size=4:suppressions=$PWD/scripts/tsan.supp}
   TARGETS=${TARGETS:-sparse_tests pipeline_tests}
   # Local mapping and loop closing run on their own threads in these suites.
