@@ -243,7 +243,9 @@ TEST(HybridSlam, ModesOSparseAndDense) {
 // later frames are fused where they belong, not offset by the motion before the start. Black
 // frames in the middle lose the sparse track; dense tracking carries on alone and says so.
 TEST(HybridSlam, LateSparseStartAndLostTrackStayTied) {
-  const size_t n = testing::kSanitizerBuild ? 14 : 30;
+  // Sanitizer builds: 20 frames leave 10 that the sparse side can track (14 left 4, fewer than
+  // the n / 3 refined frames asked for below).
+  const size_t n = testing::kSanitizerBuild ? 20 : 30;
   const RenderedDrive drive = RenderDrive(n, sparse::OrbExtractorOptions{});
   const auto& frames = drive.frames;
   HybridSlam slam(drive.seq->Camera(), drive.seq->Baseline(), drive.vocabulary,
