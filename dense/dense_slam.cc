@@ -43,9 +43,26 @@ float DefaultStableConfidence(const io::DepthNoiseModel& noise) {
     case io::DepthNoiseKind::kConstant:
     case io::DepthNoiseKind::kStructuredLight:
     case io::DepthNoiseKind::kExact:
+    case io::DepthNoiseKind::kFromSource:
       break;
   }
   return 10.0f;
+}
+
+std::string TrackingInitName(TrackingInit init) {
+  switch (init) {
+    case TrackingInit::kNone:
+      return "none";
+    case TrackingInit::kCaller:
+      return "caller";
+    case TrackingInit::kVelocity:
+      return "velocity";
+    case TrackingInit::kPrevious:
+      return "previous";
+    case TrackingInit::kBootstrap:
+      return "bootstrap";
+  }
+  return "?";
 }
 
 void ApplyDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* options) {
@@ -53,6 +70,18 @@ void ApplyDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* options
   options->fusion.noise = noise;
   options->tracker.noise = noise;
   options->map.c_stable = DefaultStableConfidence(noise);
+}
+
+void ResolveDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* options) {
+  noise.Check();
+  if (options->fusion.noise.IsFromSource()) options->fusion.noise = noise;
+  if (options->tracker.noise.IsFromSource()) options->tracker.noise = noise;
+  if (options->map.c_stable == 0.0f) options->map.c_stable = DefaultStableConfidence(noise);
+}
+
+void MarkDepthNoiseFromSource(DenseSlamOptions* options) {
+  options->fusion.noise = options->tracker.noise = io::DepthNoiseModel::FromSource();
+  options->map.c_stable = 0.0f;
 }
 
 void DenseSlamOptions::Check() const {
@@ -126,24 +155,24 @@ bool DenseSlam::UseVelocity() const {
 
 TrackingResult DenseSlam::TrackWithFallbacks(const InputFrame& input,
                                              const std::optional<geometry::SE3>& T_world_init,
-                                             std::string* init) const {
+                                             TrackingInit* init) const {
   auto track = [&](const geometry::SE3& guess) {
     return tracker_.Track(input, last_prediction_, T_world_last_, guess, camera_);
   };
   if (T_world_init) {
-    *init = "caller";
+    *init = TrackingInit::kCaller;
     return refiner_.Track(input, last_prediction_, T_world_last_, *T_world_init, camera_);
   }
   const bool use_velocity = UseVelocity();
   TrackingResult first;
   if (use_velocity) {
     first = track(PredictedPose(std::nullopt));
-    *init = "velocity";
+    *init = TrackingInit::kVelocity;
     if (first.ok || !options_.retry_from_previous_pose) return first;
   }
   TrackingResult still = track(T_world_last_);
   if (still.ok) {
-    *init = "previous";
+    *init = TrackingInit::kPrevious;
     return still;
   }
   if (!use_velocity) first = still;
@@ -159,11 +188,11 @@ TrackingResult DenseSlam::TrackWithFallbacks(const InputFrame& input,
       }
     }
     if (best) {
-      *init = "bootstrap";
+      *init = TrackingInit::kBootstrap;
       return *best;
     }
   }
-  init->clear();
+  *init = TrackingInit::kNone;
   return first;
 }
 

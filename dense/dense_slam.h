@@ -62,6 +62,15 @@ float DefaultStableConfidence(const io::DepthNoiseModel& noise);
 
 // Sets the noise model of fusion and tracking and the stable threshold for a depth source.
 void ApplyDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* options);
+// A configuration's placeholders: noise models marked from-source and c_stable 0 mean "what
+// the depth source states"; Resolve fills only those, so values a user set are kept.
+void MarkDepthNoiseFromSource(DenseSlamOptions* options);
+void ResolveDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* options);
+
+// Which initial pose tracking converged from: the caller's, the constant-velocity prediction,
+// the previous pose, a forward/backward hypothesis (bootstrap); kNone: first frame or failed.
+enum class TrackingInit { kNone, kCaller, kVelocity, kPrevious, kBootstrap };
+std::string TrackingInitName(TrackingInit init);
 
 struct DenseFrameResult {
   int frame = 0;  // running frame number (the surfels' time)
@@ -69,9 +78,7 @@ struct DenseFrameResult {
   bool tracked = false;  // tracking succeeded (always true for the first frame)
   bool fused = false;
   std::string failure;
-  // Which initial pose tracking converged from: "caller", "velocity", "previous",
-  // "bootstrap" (a forward hypothesis), or empty (first frame / failed).
-  std::string init;
+  TrackingInit init = TrackingInit::kNone;
   bool repeated_depth = false;  // skipped: the same depth as the previous frame
   TrackingResult tracking;
   FusionStats fusion;
@@ -113,7 +120,7 @@ class DenseSlam {
   // Tracks from the caller's pose, or from the motion prior with the fall-backs of the options.
   TrackingResult TrackWithFallbacks(const InputFrame& input,
                                     const std::optional<geometry::SE3>& T_world_init,
-                                    std::string* init) const;
+                                    TrackingInit* init) const;
 
   geometry::PinholeCamera camera_;
   DenseSlamOptions options_;

@@ -103,9 +103,9 @@ TEST(DenseSlam, VelocityPriorAndRepeatedDepthFrames) {
     const size_t before = slam.map().size();
     const DenseFrameResult r = slam.Process(bgr, depth);
     if (k == 0) {
-      EXPECT_TRUE(r.init.empty());
+      EXPECT_EQ(r.init, TrackingInit::kNone);
     } else if (k == 1) {
-      EXPECT_EQ(r.init, "previous");
+      EXPECT_EQ(r.init, TrackingInit::kPrevious);
     } else if (k == 3) {
       EXPECT_TRUE(r.repeated_depth);
       EXPECT_FALSE(r.tracked);
@@ -116,7 +116,7 @@ TEST(DenseSlam, VelocityPriorAndRepeatedDepthFrames) {
       EXPECT_LT(err.Translation().norm(), 0.003);
       EXPECT_LT(err.Rotation().AngleRad(), 0.002);
     } else {
-      EXPECT_EQ(r.init, "velocity") << k;
+      EXPECT_EQ(r.init, TrackingInit::kVelocity) << k;
     }
     if (k != 3) {
       ASSERT_TRUE(r.tracked) << k << ": " << r.failure;
@@ -158,7 +158,7 @@ TEST(DenseSlam, ForwardBootstrapFindsALargeFirstStep) {
   ASSERT_TRUE(slam.Process(c0, d0, T0).tracked);
   const DenseFrameResult r = slam.Process(c1, d1);
   ASSERT_TRUE(r.tracked) << r.failure;
-  EXPECT_EQ(r.init, "bootstrap");
+  EXPECT_EQ(r.init, TrackingInit::kBootstrap);
   EXPECT_LT((T1.Inverse() * r.T_world_cam).Translation().norm(), 0.005);
 
   opts.bootstrap_forward_steps = 0;
@@ -320,6 +320,24 @@ TEST(DenseSlam, SevenScenesFirst60FramesAte) {
               al.rmse, failed, slam.map().size());
   EXPECT_LT(al.rmse, 0.015);
   EXPECT_EQ(failed, 0);
+}
+
+// Only the placeholders take the depth source's model; what a user set stays.
+TEST(DenseSlamOptions, ResolveDepthNoiseFillsOnlyPlaceholders) {
+  DenseSlamOptions o;
+  MarkDepthNoiseFromSource(&o);
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+  o.tracker.noise = io::DepthNoiseModel::Constant(0.02);
+  const io::DepthNoiseModel relative = io::DepthNoiseModel::Relative(0.05);
+  ResolveDepthNoise(relative, &o);
+  EXPECT_EQ(o.fusion.noise.kind, io::DepthNoiseKind::kRelative);
+  EXPECT_EQ(o.tracker.noise.kind, io::DepthNoiseKind::kConstant);
+  EXPECT_EQ(o.map.c_stable, DefaultStableConfidence(relative));
+  EXPECT_NO_THROW(o.Check());
+  o.map.c_stable = 4.0f;
+  ResolveDepthNoise(io::DepthNoiseModel::Exact(), &o);
+  EXPECT_EQ(o.map.c_stable, 4.0f);
+  EXPECT_EQ(o.fusion.noise.kind, io::DepthNoiseKind::kRelative);
 }
 
 }  // namespace

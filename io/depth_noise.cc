@@ -19,6 +19,8 @@ std::string DepthNoiseKindName(DepthNoiseKind kind) {
       return "relative";
     case DepthNoiseKind::kExact:
       return "exact";
+    case DepthNoiseKind::kFromSource:
+      return "from-source";
   }
   return "unknown";
 }
@@ -26,6 +28,10 @@ std::string DepthNoiseKindName(DepthNoiseKind kind) {
 double DepthNoiseModel::Sigma(double z) const { return std::max(floor, c0 + z * (c1 + z * c2)); }
 
 void DepthNoiseModel::Check() const {
+  if (IsFromSource()) {
+    throw std::invalid_argument(
+        "DepthNoiseModel: 'from-source' was not resolved to the depth source's model");
+  }
   if (!(floor > 0.0) || !std::isfinite(floor) || !std::isfinite(c0) || !std::isfinite(c1) ||
       !std::isfinite(c2)) {
     throw std::invalid_argument("DepthNoiseModel: the floor must be positive and finite");
@@ -59,6 +65,8 @@ std::string DepthNoiseModel::Describe() const {
     case DepthNoiseKind::kExact:
       out << c1 << "z";
       break;
+    case DepthNoiseKind::kFromSource:
+      return "from the depth source";
   }
   out << " (floor " << floor << "m)";
   return out.str();
@@ -113,6 +121,12 @@ DepthNoiseModel DepthNoiseModel::Relative(double k, double floor_m) {
 DepthNoiseModel DepthNoiseModel::Exact(double k, double floor_m) {
   DepthNoiseModel m = Relative(k, floor_m);
   m.kind = DepthNoiseKind::kExact;
+  return m;
+}
+
+DepthNoiseModel DepthNoiseModel::FromSource() {
+  DepthNoiseModel m;
+  m.kind = DepthNoiseKind::kFromSource;
   return m;
 }
 

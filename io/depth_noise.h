@@ -12,7 +12,9 @@
 
 namespace hsdslam::io {
 
-enum class DepthNoiseKind { kConstant, kStructuredLight, kStereo, kRelative, kExact };
+// kFromSource: not a model but a placeholder in a configuration: "whatever the depth source
+// states" (dense::ResolveDepthNoise fills it in); Check() rejects it, so it never reaches a run.
+enum class DepthNoiseKind { kConstant, kStructuredLight, kStereo, kRelative, kExact, kFromSource };
 std::string DepthNoiseKindName(DepthNoiseKind kind);
 
 struct DepthNoiseModel {
@@ -39,6 +41,8 @@ struct DepthNoiseModel {
   // Exact depth: what remains is how well a surfel disc (radius sqrt(2) z / f, about 0.4 % of z at
   // 620 px) stands for the surface: 0.5 % of z, at least 5 mm.
   static DepthNoiseModel Exact(double k = 0.005, double floor_m = 0.005);
+  static DepthNoiseModel FromSource();
+  bool IsFromSource() const { return kind == DepthNoiseKind::kFromSource; }
 };
 
 }  // namespace hsdslam::io

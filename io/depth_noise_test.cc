@@ -57,5 +57,13 @@ TEST(DepthNoise, CheckRejectsModelsThatFallWithRange) {
   EXPECT_THROW(m.Check(), std::invalid_argument);
 }
 
+// The configuration placeholder is never a model a run can use.
+TEST(DepthNoise, FromSourceMustBeResolved) {
+  const DepthNoiseModel m = DepthNoiseModel::FromSource();
+  EXPECT_TRUE(m.IsFromSource());
+  EXPECT_THROW(m.Check(), std::invalid_argument);
+  EXPECT_EQ(DepthNoiseKindName(m.kind), "from-source");
+}
+
 }  // namespace
 }  // namespace hsdslam::io

@@ -17,11 +17,23 @@ double MsSince(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
 }
 
-const char* StageName(sparse::LoopEvent::Stage s) {
-  return s == sparse::LoopEvent::Stage::kGlobalBA ? "global-ba" : "essential-graph";
-}
-
 }  // namespace
+
+std::string LoopOutcomeName(LoopOutcome outcome) {
+  switch (outcome) {
+    case LoopOutcome::kDeformed:
+      return "deformed";
+    case LoopOutcome::kDeformationOff:
+      return "deformation-off";
+    case LoopOutcome::kNoSamples:
+      return "no-samples";
+    case LoopOutcome::kNoGraph:
+      return "no-graph";
+    case LoopOutcome::kRejected:
+      return "rejected";
+  }
+  return "?";
+}
 
 std::string HybridModeName(HybridMode mode) {
   switch (mode) {
@@ -233,7 +245,7 @@ HybridFrameResult HybridSlam::Process(const cv::Mat& image, const cv::Mat& gray,
     loops_.push_back(record);
     ++res.loops_applied;
   }
-  if (res.loops_applied > 0 && res.sparse.T_world_cam && !loops_.back().deformed) {
+  if (res.loops_applied > 0 && res.sparse.T_world_cam && !loops_.back().deformed()) {
     Reanchor(*res.sparse.T_world_cam);
   }
   res.ms_loop = MsSince(t0);
@@ -331,9 +343,10 @@ void HybridSlam::HandleLoop(const sparse::LoopEvent& event, size_t frame_index,
   record->frame_index = frame_index;
   record->loop_keyframe_frame = event.frame_index;
   record->matched_frame = event.matched_frame_index;
-  record->stage = StageName(event.stage);
+  record->stage = event.stage;
   if (!options_.deform_on_loops || options_.mode != HybridMode::kHL) {
-    record->outcome = "deformation off (mode " + HybridModeName(options_.mode) + ")";
+    record->outcome = LoopOutcome::kDeformationOff;
+    record->detail = "mode " + HybridModeName(options_.mode);
     record->ms = MsSince(t0);
     return;
   }
@@ -347,7 +360,7 @@ void HybridSlam::HandleLoop(const sparse::LoopEvent& event, size_t frame_index,
       event.keyframe_T_world_cam, frame_of_keyframe, keyframe_samples_, T_dense_sparse_);
   record->constraints = constraints.size();
   if (constraints.empty()) {
-    record->outcome = "no keyframe with depth samples";
+    record->outcome = LoopOutcome::kNoSamples;
     record->ms = MsSince(t0);
     return;
   }
@@ -355,7 +368,8 @@ void HybridSlam::HandleLoop(const sparse::LoopEvent& event, size_t frame_index,
   try {
     graph.SampleFromMap(dense_->map());
   } catch (const std::invalid_argument& e) {
-    record->outcome = std::string("no graph: ") + e.what();
+    record->outcome = LoopOutcome::kNoGraph;
+    record->detail = e.what();
     record->ms = MsSince(t0);
     return;
   }
@@ -364,7 +378,8 @@ void HybridSlam::HandleLoop(const sparse::LoopEvent& event, size_t frame_index,
   record->mean_error_before_m = result.mean_error_before;
   record->mean_error_after_m = result.mean_error_after;
   if (!result.accepted) {
-    record->outcome = result.reason;
+    record->outcome = LoopOutcome::kRejected;
+    record->detail = result.reason;
     record->ms = MsSince(t0);
     return;
   }
@@ -376,8 +391,7 @@ void HybridSlam::HandleLoop(const sparse::LoopEvent& event, size_t frame_index,
   for (auto& [frame, s] : keyframe_samples_) {
     s.T_dense_cam = graph.DeformPose(s.T_dense_cam, s.dense_time);
   }
-  record->deformed = true;
-  record->outcome = "deformed";
+  record->outcome = LoopOutcome::kDeformed;
   record->ms = MsSince(t0);
 }
 

@@ -119,12 +119,22 @@ struct HybridFrameResult {
 };
 
 // One sparse loop as the dense side handled it.
+enum class LoopOutcome {
+  kDeformed,
+  kDeformationOff,  // the mode (or --no-deform) keeps loops off the map
+  kNoSamples,       // no keyframe has depth samples to constrain
+  kNoGraph,         // the map could not give a deformation graph
+  kRejected,        // the graph's optimisation did not pass its checks
+};
+std::string LoopOutcomeName(LoopOutcome outcome);
+
 struct HybridLoopRecord {
   size_t frame_index = 0;  // the frame at which it was handled
   size_t loop_keyframe_frame = 0, matched_frame = 0;
-  std::string stage;  // "essential-graph" or "global-ba"
-  bool deformed = false;
-  std::string outcome;  // why it was not deformed, or "deformed"
+  sparse::LoopEvent::Stage stage = sparse::LoopEvent::Stage::kEssentialGraph;
+  LoopOutcome outcome = LoopOutcome::kDeformationOff;
+  std::string detail;  // why, when not deformed
+  bool deformed() const { return outcome == LoopOutcome::kDeformed; }
   size_t constraints = 0, nodes = 0;
   double mean_error_before_m = 0, mean_error_after_m = 0;
   double ms = 0;

@@ -28,11 +28,13 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(SparseSlamOptions, orb, tracking, mapping, lo
 }  // namespace hsdslam::sparse
 
 namespace hsdslam::io {
-NLOHMANN_JSON_SERIALIZE_ENUM(DepthNoiseKind, {{DepthNoiseKind::kConstant, "constant"},
-                                              {DepthNoiseKind::kStructuredLight, "structured-light"},
-                                              {DepthNoiseKind::kStereo, "stereo"},
-                                              {DepthNoiseKind::kRelative, "relative"},
-                                              {DepthNoiseKind::kExact, "exact"}})
+NLOHMANN_JSON_SERIALIZE_ENUM(DepthNoiseKind,
+                             {{DepthNoiseKind::kConstant, "constant"},
+                              {DepthNoiseKind::kStructuredLight, "structured-light"},
+                              {DepthNoiseKind::kStereo, "stereo"},
+                              {DepthNoiseKind::kRelative, "relative"},
+                              {DepthNoiseKind::kExact, "exact"},
+                              {DepthNoiseKind::kFromSource, "from-source"}})
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(DepthNoiseModel, kind, c0, c1, c2, floor)
 }  // namespace hsdslam::io
 

@@ -115,26 +115,29 @@ nlohmann::json WriteHybridLoops(const std::vector<HybridLoopRecord>& records,
   std::ofstream f(file);
   if (!f) throw io::IoError(file, "cannot write");
   f << "frame,loop_keyframe_frame,matched_frame,stage,deformed,constraints,nodes,"
-       "mean_error_before_m,mean_error_after_m,ms,outcome\n";
+       "mean_error_before_m,mean_error_after_m,ms,outcome,detail\n";
   nlohmann::json loops = nlohmann::json::array();
   for (const HybridLoopRecord& l : records) {
-    f << fmt::format("{},{},{},{},{},{},{},{:.4f},{:.4f},{:.1f},{}\n", l.frame_index,
-                     l.loop_keyframe_frame, l.matched_frame, l.stage, l.deformed ? 1 : 0,
+    const std::string stage = sparse::LoopEvent::StageName(l.stage);
+    const std::string outcome = LoopOutcomeName(l.outcome);
+    f << fmt::format("{},{},{},{},{},{},{},{:.4f},{:.4f},{:.1f},{},{}\n", l.frame_index,
+                     l.loop_keyframe_frame, l.matched_frame, stage, l.deformed() ? 1 : 0,
                      l.constraints, l.nodes, l.mean_error_before_m, l.mean_error_after_m, l.ms,
-                     CsvField(l.outcome));
-    spdlog::info("loop ({}) at frame {}: keyframe of frame {} -> frame {}: {}", l.stage,
-                 l.frame_index, l.loop_keyframe_frame, l.matched_frame, l.outcome);
+                     outcome, CsvField(l.detail));
+    spdlog::info("loop ({}) at frame {}: keyframe of frame {} -> frame {}: {} {}", stage,
+                 l.frame_index, l.loop_keyframe_frame, l.matched_frame, outcome, l.detail);
     loops.push_back({{"frame", l.frame_index},
                      {"loop_keyframe_frame", l.loop_keyframe_frame},
                      {"matched_frame", l.matched_frame},
-                     {"stage", l.stage},
-                     {"deformed", l.deformed},
+                     {"stage", stage},
+                     {"deformed", l.deformed()},
                      {"constraints", l.constraints},
                      {"nodes", l.nodes},
                      {"mean_error_before_m", l.mean_error_before_m},
                      {"mean_error_after_m", l.mean_error_after_m},
                      {"ms", l.ms},
-                     {"outcome", l.outcome}});
+                     {"outcome", outcome},
+                     {"detail", l.detail}});
   }
   if (!f) throw io::IoError(file, "write failed");
   return loops;
@@ -189,7 +192,8 @@ double DefaultDepthWeight(const std::string& depth_source) {
 
 FrameStatus SparseFrameStatus(const sparse::FrameResult& r) {
   if (r.state != sparse::TrackingState::kOk) return FrameStatus::kLost;
-  return r.method == "relocalisation" ? FrameStatus::kRelocalised : FrameStatus::kTracked;
+  return r.method == sparse::TrackingMethod::kRelocalisation ? FrameStatus::kRelocalised
+                                                             : FrameStatus::kTracked;
 }
 
 // ---- sparse ----
@@ -217,7 +221,7 @@ FrameReport SparseSystem::Process(const io::Frame& frame, const cv::Mat& depth) 
   rep.process_ms = r.total_ms;
   rep.warnings = r.warnings;
   rep.columns = {state,
-                 CsvField(r.method),
+                 sparse::TrackingMethodName(r.method),
                  std::to_string(r.inliers),
                  std::to_string(r.num_features),
                  r.keyframe ? "1" : "0",
@@ -277,7 +281,7 @@ FrameReport DenseSystem::Process(const io::Frame& frame, const cv::Mat& depth) {
   const dense::DenseFrameResult r = slam_.Process(image, depth);
   ++frames_;
   tracked_ += r.tracked ? 1 : 0;
-  if (r.tracked && !r.init.empty()) ++inits_[r.init];
+  if (r.tracked && r.init != dense::TrackingInit::kNone) ++inits_[dense::TrackingInitName(r.init)];
   repeated_ += r.repeated_depth ? 1 : 0;
   FrameReport rep;
   // A repeated sensor frame is neither tracked nor fused: its pose is the prediction.
@@ -305,7 +309,7 @@ FrameReport DenseSystem::Process(const io::Frame& frame, const cv::Mat& depth) {
                  fmt::format("{:.5f}", t.icp_rms),
                  std::to_string(t.rgb_inliers),
                  fmt::format("{:.3g}", t.max_cov_diag),
-                 CsvField(r.init),
+                 dense::TrackingInitName(r.init),
                  CsvField(r.failure)};
   if (!r.tracked) spdlog::debug("frame {}: tracking failed: {}", frame.index, r.failure);
   return rep;
@@ -320,6 +324,8 @@ void DenseSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) con
   }
   nlohmann::json& s = *summary;
   s["system"] = "dense";
+  s["depth_noise"] = slam_.options().fusion.noise.Describe();
+  s["stable_confidence"] = slam_.options().map.c_stable;
   s["tracked"] = tracked_;
   s["failed"] = frames_ - tracked_ - repeated_;  // repeated depth frames are not failures
   s["surfels"] = slam_.map().size();

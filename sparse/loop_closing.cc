@@ -80,6 +80,10 @@ double AngleDeg(const SE3& a, const SE3& b) {
 
 }  // namespace
 
+std::string LoopEvent::StageName(Stage stage) {
+  return stage == Stage::kGlobalBA ? "global-ba" : "essential-graph";
+}
+
 void LoopClosingOptions::Check() const {
   auto positive = [](int v, const char* name) {
     if (v < 1) throw std::invalid_argument(std::string("loop closing: ") + name + " must be >= 1");

@@ -20,6 +20,7 @@
 #include <mutex>
 #include <optional>
 #include <set>
+#include <string>
 #include <thread>
 #include <utility>
 #include <vector>
@@ -63,6 +64,7 @@ struct LoopClosingOptions {
 
 struct LoopEvent {
   enum class Stage { kEssentialGraph, kGlobalBA };
+  static std::string StageName(Stage stage);  // "essential-graph", "global-ba"
   Stage stage = Stage::kEssentialGraph;
   size_t loop_index = 0;  // 0 for the first accepted loop
   uint64_t keyframe_id = 0;

@@ -73,7 +73,7 @@ struct FrameResult {
   int inliers = 0;
   int num_features = 0;
   bool keyframe = false;
-  std::string method;
+  TrackingMethod method = TrackingMethod::kNone;
   std::vector<std::string> warnings;  // bad input noticed on this frame
   // Per-stage wall time in milliseconds (mapping: time spent waiting for the back end before
   // tracking, deterministic mode only, or the whole local mapping when it is synchronous).

@@ -33,6 +33,22 @@ std::string TrackingStateName(TrackingState s) {
   return "?";
 }
 
+std::string TrackingMethodName(TrackingMethod m) {
+  switch (m) {
+    case TrackingMethod::kNone:
+      return "none";
+    case TrackingMethod::kInit:
+      return "init";
+    case TrackingMethod::kMotionModel:
+      return "motion";
+    case TrackingMethod::kReferenceKeyFrame:
+      return "reference";
+    case TrackingMethod::kRelocalisation:
+      return "relocalisation";
+  }
+  return "?";
+}
+
 void TrackingOptions::Check() const {
   if (!(fps > 0)) throw std::invalid_argument("tracking: fps must be > 0");
   if (init_min_keypoints < 10) throw std::invalid_argument("tracking: init_min_keypoints < 10");
@@ -69,7 +85,7 @@ TrackResult Tracking::Track(std::shared_ptr<Features> features, size_t index, do
   if (state_ == TrackingState::kNotInitialized) {
     if (Initialize()) {
       state_ = TrackingState::kOk;
-      result.method = "init";
+      result.method = TrackingMethod::kInit;
       result.new_keyframe = last_keyframe_;
       inliers_ = current_.NumMatched();
     }
@@ -79,11 +95,11 @@ TrackResult Tracking::Track(std::shared_ptr<Features> features, size_t index, do
       const bool just_relocalised = last_reloc_frame_ && index < *last_reloc_frame_ + 2;
       if (velocity_ && !just_relocalised) {
         ok = TrackWithMotionModel();
-        result.method = "motion";
+        result.method = TrackingMethod::kMotionModel;
       }
       if (!ok) {
         ok = TrackReferenceKeyFrame();
-        result.method = "reference";
+        result.method = TrackingMethod::kReferenceKeyFrame;
       }
       if (!ok) {
         state_ = map_.NumKeyFrames() > 10 ? TrackingState::kRecentlyLost : TrackingState::kLost;
@@ -93,7 +109,7 @@ TrackResult Tracking::Track(std::shared_ptr<Features> features, size_t index, do
     if (!ok && state_ != TrackingState::kOk) {
       // Single map: keep relocalising instead of starting a new map.
       ok = Relocalize();
-      result.method = "relocalisation";
+      result.method = TrackingMethod::kRelocalisation;
       if (!ok && state_ == TrackingState::kRecentlyLost &&
           timestamp - time_lost_ > options_.lost_timeout_s) {
         state_ = TrackingState::kLost;
@@ -109,7 +125,7 @@ TrackResult Tracking::Track(std::shared_ptr<Features> features, size_t index, do
       state_ = map_.NumKeyFrames() > 10 ? TrackingState::kRecentlyLost : TrackingState::kLost;
       time_lost_ = timestamp;
     }
-    if (!ok) result.method.clear();
+    if (!ok) result.method = TrackingMethod::kNone;
 
     if (ok) {
       velocity_.reset();
@@ -125,7 +141,7 @@ TrackResult Tracking::Track(std::shared_ptr<Features> features, size_t index, do
       current_.T_cam_world.reset();
     }
   }
-  if (result.method == "init") result.times.track_ms = MsSince(t0);
+  if (result.method == TrackingMethod::kInit) result.times.track_ms = MsSince(t0);
 
   result.state = state_;
   const bool tracked = state_ == TrackingState::kOk && current_.T_cam_world.has_value();

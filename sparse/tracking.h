@@ -19,6 +19,9 @@ namespace hsdslam::sparse {
 
 enum class TrackingState { kNotInitialized, kOk, kRecentlyLost, kLost };
 std::string TrackingStateName(TrackingState s);
+// How a frame's pose was found (kNone: it was not).
+enum class TrackingMethod { kNone, kInit, kMotionModel, kReferenceKeyFrame, kRelocalisation };
+std::string TrackingMethodName(TrackingMethod m);
 
 struct TrackingOptions {
   double fps = 30.0;                  // mMaxFrames (keyframe and relocalisation windows)
@@ -40,7 +43,7 @@ struct TrackResult {
   TrackingState state = TrackingState::kNotInitialized;
   std::optional<geometry::SE3> T_world_cam;  // as tracked (before later refinement)
   int inliers = 0;
-  std::string method;  // "init", "motion", "reference", "relocalisation", "" when lost
+  TrackingMethod method = TrackingMethod::kNone;
   std::shared_ptr<KeyFrame> new_keyframe;  // to be handed to local mapping by the caller
   StageTimes times;
 };

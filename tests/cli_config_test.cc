@@ -92,6 +92,28 @@ TEST_F(CliConfig, UnknownKeysAndOtherCommandsConfigsAreErrors) {
   EXPECT_NE(r.output.find("error:"), std::string::npos) << r.output;
 }
 
+// The depth source sets the noise model and stable threshold only where the configuration leaves
+// them "from-source": values a file sets are what the run uses.
+TEST_F(CliConfig, NoiseSetInTheFileIsKept) {
+  const fs::path c = dir_ / "noise.json";
+  std::ofstream(c) << R"({"frames": 5, "dense": {"map": {"c_stable": 4.5}, "fusion": {"noise":
+      {"kind": "constant", "c0": 0.03, "c1": 0, "c2": 0, "floor": 0.03}}}})";
+  testing::CliResult r =
+      Run("dense", "--depth gt --config " + Quote(c) + " --out " + Quote(dir_ / "kept"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  nlohmann::json s = ReadJson(dir_ / "kept" / "summary.json");
+  EXPECT_EQ(s["stable_confidence"], 4.5);
+  EXPECT_NE(s["depth_noise"].get<std::string>().find("constant"), std::string::npos) << s;
+  // Without the file: gt's exact-depth model and its threshold.
+  r = Run("dense", "--depth gt --frames 5 --out " + Quote(dir_ / "source"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  s = ReadJson(dir_ / "source" / "summary.json");
+  EXPECT_EQ(s["stable_confidence"], 10.0);
+  EXPECT_NE(s["depth_noise"].get<std::string>().find("exact"), std::string::npos) << s;
+  const nlohmann::json written = ReadJson(dir_ / "source" / "config.json");
+  EXPECT_EQ(written["dense"]["fusion"]["noise"]["kind"], "from-source");
+}
+
 // The presets in configs/ load for every tracking command and set what they say.
 TEST_F(CliConfig, PresetsLoad) {
   const fs::path configs = fs::path(HSDSLAM_SOURCE_DIR) / "configs";

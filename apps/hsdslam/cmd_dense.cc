@@ -57,6 +57,8 @@ nlohmann::json DenseConfig(const DenseArgs& args, const io::Sequence& seq) {
   options.stable_tracking_coverage = args.stable_coverage;
   options.tracker.rotation_prealign = args.prealign;
   options.tracker.filtered_live_vertices = args.filtered_vertices;
+  // Noise and stable threshold follow the depth source unless the config file sets them.
+  dense::MarkDepthNoiseFromSource(&options);
   return {{"command", "dense"},
           {"first", args.first},
           {"frames", args.frames},
@@ -69,27 +71,23 @@ int RunDense(const DenseArgs& args, const DenseArgs& defaults) {
   const pipeline::StopOnSignals stop;
   // The dense side needs an undistorted camera (TUM freiburg1/2): remove the distortion once.
   const auto seq = io::UndistortIfNeeded(io::OpenSequence(args.sequence));
-  const nlohmann::json config =
-      EffectiveConfig(DenseConfig(defaults, *seq), DenseConfig(args, *seq), args.config.file);
-  size_t first = 0, frames = 0;
-  ReadRange(config, *seq, &first, &frames);
-  depth::DepthSourceOptions depth_options;
-  pipeline::MergeJson(config.at("depth"), "depth", &depth_options);
+  const ResolvedRun run =
+      ResolveRun(DenseConfig(defaults, *seq), DenseConfig(args, *seq), args.config.file, *seq);
   dense::DenseSlamOptions options;
-  pipeline::MergeJson(config.at("dense"), "dense", &options);
-  options.Check();
+  pipeline::MergeJson(run.config.at("dense"), "dense", &options);
   if (args.config.print) {
-    PrintConfig(config);
+    dense::DenseSlamOptions checked = options;  // the source's noise is not known yet
+    dense::ResolveDepthNoise(io::DepthNoiseModel::Exact(), &checked);
+    checked.Check();
+    PrintConfig(run.config);
     return 0;
   }
-  if (args.out.empty()) throw std::invalid_argument("--out DIR is required");
-  const std::unique_ptr<depth::DepthSource> source = depth::MakeDepthSource(depth_options);
-  source->CheckSequence(*seq);
-  // The noise model (and so the stable threshold) follows the depth source.
-  dense::ApplyDepthNoise(source->Noise(*seq), &options);
+  const std::unique_ptr<depth::DepthSource> source = run.OpenDepth(*seq, args.out);
+  dense::ResolveDepthNoise(source->Noise(*seq), &options);
+  options.Check();
   pipeline::DenseSystem system(seq->Camera(), options,
-                               {.enabled = config.at("render").get<bool>()});
-  return RunSequence(*seq, *source, system, first, frames, args.out, config, stop);
+                               {.enabled = run.config.at("render").get<bool>()});
+  return run.Run(*seq, *source, system, args.out, stop);
 }
 
 }  // namespace

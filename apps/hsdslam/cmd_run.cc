@@ -28,7 +28,7 @@ struct RunArgs {
   float max_depth = dense::DenseSlamOptions{}.prediction_max_depth;
   float icp_max_rms = dense::TrackerOptions{}.max_icp_rms_sigma;
   std::string mode = pipeline::HybridModeName(pipeline::HybridSlamOptions{}.mode);
-  float c_stable = 0.0f;  // 0: the depth source's default (dense::DefaultStableConfidence)
+  float c_stable = 0.0f;  // 0: the depth source's default (dense::ResolveDepthNoise)
   float w_rgb = dense::TrackerOptions{}.w_rgb;  // ICP only by default (TrackerOptions::w_rgb)
   int node_every = pipeline::LoopDeformationOptions().node_every_n_surfels;
   bool no_deform = false;
@@ -52,6 +52,9 @@ nlohmann::json HybridConfig(const RunArgs& args, const io::Sequence& seq) {
   options.dense.preprocess.max_depth = args.max_depth;
   options.dense.prediction_max_depth = args.max_depth;
   options.dense.tracker.max_icp_rms_sigma = args.icp_max_rms;
+  // Noise and stable threshold follow the depth source unless the config file sets them.
+  dense::MarkDepthNoiseFromSource(&options.dense);
+  options.dense.map.c_stable = args.c_stable;
   options.deform_on_loops = !args.no_deform;
   options.deformation.node_every_n_surfels = args.node_every;
   return {{"command", "run"},
@@ -60,7 +63,6 @@ nlohmann::json HybridConfig(const RunArgs& args, const io::Sequence& seq) {
           {"vocabulary", {{"file", args.sparse.vocab}, {"train_frames", args.sparse.vocab_frames}}},
           {"baseline", ResolvedBaseline(args.sparse, seq)},
           {"render", !args.no_render},
-          {"stable_confidence", args.c_stable},
           {"depth", pipeline::ToJson(depth)},
           {"hybrid", pipeline::ToJson(options)}};
 }
@@ -69,35 +71,24 @@ int RunHybrid(const RunArgs& args, const RunArgs& defaults) {
   const pipeline::StopOnSignals stop;  // before the tracker starts its threads
   // The dense side needs an undistorted camera (TUM freiburg1/2): remove the distortion once.
   const std::unique_ptr<io::Sequence> seq = io::UndistortIfNeeded(io::OpenSequence(args.sequence));
-  const nlohmann::json config =
-      EffectiveConfig(HybridConfig(defaults, *seq), HybridConfig(args, *seq), args.config.file);
-  size_t first = 0, frames = 0;
-  ReadRange(config, *seq, &first, &frames);
-  depth::DepthSourceOptions depth_options;
-  pipeline::MergeJson(config.at("depth"), "depth", &depth_options);
+  const ResolvedRun run =
+      ResolveRun(HybridConfig(defaults, *seq), HybridConfig(args, *seq), args.config.file, *seq);
   pipeline::HybridSlamOptions options;
-  pipeline::MergeJson(config.at("hybrid"), "hybrid", &options);
-  options.Check();
+  pipeline::MergeJson(run.config.at("hybrid"), "hybrid", &options);
   if (args.config.print) {
-    PrintConfig(config);
+    pipeline::HybridSlamOptions checked = options;  // the source's noise is not known yet
+    dense::ResolveDepthNoise(io::DepthNoiseModel::Exact(), &checked.dense);
+    checked.Check();
+    PrintConfig(run.config);
     return 0;
   }
-  if (args.out.empty()) throw std::invalid_argument("--out DIR is required");
-  const std::unique_ptr<depth::DepthSource> depth_source = depth::MakeDepthSource(depth_options);
-  depth_source->CheckSequence(*seq);
-  // The dense side's noise model (and so its stable threshold) follows the depth source.
-  dense::ApplyDepthNoise(depth_source->Noise(*seq), &options.dense);
-  const float c_stable = config.at("stable_confidence").get<float>();
-  if (c_stable > 0.0f) options.dense.map.c_stable = c_stable;
-
-  const nlohmann::json& vocab_config = config.at("vocabulary");
-  pipeline::VocabularyChoice vocab = pipeline::LoadOrTrainVocabulary(
-      vocab_config.at("file").get<std::string>(), *seq, first,
-      pipeline::CheckedEndFrame(*seq, first, frames), vocab_config.at("train_frames").get<size_t>(),
-      options.sparse.orb);
-  pipeline::HybridSystem system(*seq, config.at("baseline").get<double>(), std::move(vocab),
-                                options, {.enabled = config.at("render").get<bool>()});
-  return RunSequence(*seq, *depth_source, system, first, frames, args.out, config, stop);
+  const std::unique_ptr<depth::DepthSource> depth_source = run.OpenDepth(*seq, args.out);
+  dense::ResolveDepthNoise(depth_source->Noise(*seq), &options.dense);
+  options.Check();
+  pipeline::HybridSystem system(*seq, run.config.at("baseline").get<double>(),
+                                run.Vocabulary(*seq, options.sparse.orb), options,
+                                {.enabled = run.config.at("render").get<bool>()});
+  return run.Run(*seq, *depth_source, system, args.out, stop);
 }
 
 }  // namespace

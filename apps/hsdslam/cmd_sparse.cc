@@ -45,31 +45,19 @@ nlohmann::json SparseConfig(const SparseArgs& args, const io::Sequence& seq) {
 int RunSparse(const SparseArgs& args, const SparseArgs& defaults) {
   const pipeline::StopOnSignals stop;  // before the tracker starts its threads
   const std::unique_ptr<io::Sequence> seq = io::OpenSequence(args.sequence);
-  const nlohmann::json config =
-      EffectiveConfig(SparseConfig(defaults, *seq), SparseConfig(args, *seq), args.config.file);
-  size_t first = 0, frames = 0;
-  ReadRange(config, *seq, &first, &frames);
-  depth::DepthSourceOptions depth_options;
-  pipeline::MergeJson(config.at("depth"), "depth", &depth_options);
+  const ResolvedRun run =
+      ResolveRun(SparseConfig(defaults, *seq), SparseConfig(args, *seq), args.config.file, *seq);
   sparse::SparseSlamOptions options;
-  pipeline::MergeJson(config.at("sparse"), "sparse", &options);
+  pipeline::MergeJson(run.config.at("sparse"), "sparse", &options);
   options.Check();
   if (args.config.print) {
-    PrintConfig(config);
+    PrintConfig(run.config);
     return 0;
   }
-  if (args.out.empty()) throw std::invalid_argument("--out DIR is required");
-  const std::unique_ptr<depth::DepthSource> depth_source = depth::MakeDepthSource(depth_options);
-  depth_source->CheckSequence(*seq);
-
-  const nlohmann::json& vocab_config = config.at("vocabulary");
-  pipeline::VocabularyChoice vocab =
-      pipeline::LoadOrTrainVocabulary(vocab_config.at("file").get<std::string>(), *seq, first,
-                                      pipeline::CheckedEndFrame(*seq, first, frames),
-                                      vocab_config.at("train_frames").get<size_t>(), options.orb);
-  pipeline::SparseSystem system(seq->Camera(), config.at("baseline").get<double>(),
-                                std::move(vocab), options);
-  return RunSequence(*seq, *depth_source, system, first, frames, args.out, config, stop);
+  const std::unique_ptr<depth::DepthSource> depth_source = run.OpenDepth(*seq, args.out);
+  pipeline::SparseSystem system(seq->Camera(), run.config.at("baseline").get<double>(),
+                                run.Vocabulary(*seq, options.orb), options);
+  return run.Run(*seq, *depth_source, system, args.out, stop);
 }
 
 }  // namespace

@@ -4,7 +4,9 @@
 
 #include <algorithm>
 
+#include "apps/hsdslam/config_cli.h"
 #include "apps/hsdslam/json_file.h"
+#include "pipeline/options_json.h"
 
 namespace hsdslam::app {
 
@@ -78,24 +80,44 @@ double ResolvedBaseline(const SparseCliOptions& cli, const io::Sequence& seq) {
   return cli.baseline > 0 ? cli.baseline : seq.Baseline();
 }
 
-int RunSequence(const io::Sequence& seq, depth::DepthSource& depth, pipeline::SlamSystem& system,
-                size_t first, size_t frames, const std::string& out, const nlohmann::json& config,
-                const pipeline::StopOnSignals& stop) {
+ResolvedRun ResolveRun(const nlohmann::json& defaults, const nlohmann::json& from_flags,
+                       const std::string& config_file, const io::Sequence& seq) {
+  ResolvedRun run;
+  run.config = EffectiveConfig(defaults, from_flags, config_file);
+  run.first = run.config.at("first").get<size_t>();
+  run.frames = run.config.at("frames").get<size_t>();
+  pipeline::CheckedEndFrame(seq, run.first, run.frames);
+  pipeline::MergeJson(run.config.at("depth"), "depth", &run.depth);
+  return run;
+}
+
+std::unique_ptr<depth::DepthSource> ResolvedRun::OpenDepth(const io::Sequence& seq,
+                                                           const std::string& out) const {
+  if (out.empty()) throw std::invalid_argument("--out DIR is required");
+  std::unique_ptr<depth::DepthSource> source = depth::MakeDepthSource(depth);
+  source->CheckSequence(seq);
+  return source;
+}
+
+pipeline::VocabularyChoice ResolvedRun::Vocabulary(const io::Sequence& seq,
+                                                   const sparse::OrbExtractorOptions& orb) const {
+  const nlohmann::json& v = config.at("vocabulary");
+  return pipeline::LoadOrTrainVocabulary(v.at("file").get<std::string>(), seq, first,
+                                         pipeline::CheckedEndFrame(seq, first, frames),
+                                         v.at("train_frames").get<size_t>(), orb);
+}
+
+int ResolvedRun::Run(const io::Sequence& seq, depth::DepthSource& source,
+                     pipeline::SlamSystem& system, const std::string& out,
+                     const pipeline::StopOnSignals& stop) const {
   WriteJsonFile(std::filesystem::path(out) / "config.json", config);
   pipeline::SequenceRunnerOptions options;
   options.out = out;
   options.first = first;
   options.frames = frames;
-  pipeline::SequenceRunner runner(seq, depth, options);
+  pipeline::SequenceRunner runner(seq, source, options);
   const nlohmann::json summary = runner.Run(system, stop.flag());
   return summary.value("interrupted", false) ? 130 : 0;
-}
-
-void ReadRange(const nlohmann::json& config, const io::Sequence& seq, size_t* first,
-               size_t* frames) {
-  *first = config.at("first").get<size_t>();
-  *frames = config.at("frames").get<size_t>();
-  pipeline::CheckedEndFrame(seq, *first, *frames);
 }
 
 }  // namespace hsdslam::app

@@ -44,16 +44,29 @@ void ApplySparseCliOptions(const SparseCliOptions& cli, const io::Sequence& seq,
 // The stereo baseline the tracker gets: --baseline, else the sequence's (0: virtual).
 double ResolvedBaseline(const SparseCliOptions& cli, const io::Sequence& seq);
 
-// Runs frames [first, first + frames) (frames 0: to the end) of `seq` through `system` into `out`
-// (the SequenceRunner), stopping cleanly on `stop`. Returns the exit status: 0, or 130 when
-// interrupted.
-// `config` (the effective configuration) is written to OUT/config.json first.
-int RunSequence(const io::Sequence& seq, depth::DepthSource& depth, pipeline::SlamSystem& system,
-                size_t first, size_t frames, const std::string& out, const nlohmann::json& config,
-                const pipeline::StopOnSignals& stop);
+// A tracking command's run as configured: the effective configuration (defaults, then the
+// file, then the flags; see config_cli.h), its frame range and its depth source. The commands
+// differ only in the system they build from it.
+struct ResolvedRun {
+  nlohmann::json config;
+  size_t first = 0, frames = 0;
+  depth::DepthSourceOptions depth;
 
-// The frame range of a configuration ("first", "frames"), checked against the sequence.
-void ReadRange(const nlohmann::json& config, const io::Sequence& seq, size_t* first,
-               size_t* frames);
+  // The depth source, built and checked against `seq`; `out` must be set (it is not needed
+  // for --print-config, so it is checked here).
+  std::unique_ptr<depth::DepthSource> OpenDepth(const io::Sequence& seq,
+                                                const std::string& out) const;
+  // The vocabulary the configuration names, or one trained on the run's first frames.
+  pipeline::VocabularyChoice Vocabulary(const io::Sequence& seq,
+                                        const sparse::OrbExtractorOptions& orb) const;
+  // Runs the frame range of `seq` through `system` into `out` (the SequenceRunner), writing
+  // the configuration to OUT/config.json first and stopping cleanly on `stop`. Returns the
+  // exit status: 0, or 130 when interrupted.
+  int Run(const io::Sequence& seq, depth::DepthSource& depth, pipeline::SlamSystem& system,
+          const std::string& out, const pipeline::StopOnSignals& stop) const;
+};
+
+ResolvedRun ResolveRun(const nlohmann::json& defaults, const nlohmann::json& from_flags,
+                       const std::string& config_file, const io::Sequence& seq);
 
 }  // namespace hsdslam::app
