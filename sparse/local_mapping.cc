@@ -172,6 +172,11 @@ void LocalMapping::Process(const std::shared_ptr<KeyFrame>& kf) {
   if (full && options_.keyframe_culling) KeyFrameCulling(kf);
   HandOver(kf);
   if (options_.synchronous) accept_.store(true);
+  RecordStats(ba, edit_ms, ba_ms, ms_since(t_apply), ms_since(t0));
+}
+
+void LocalMapping::RecordStats(const LocalBAStats& ba, double edit_ms, double ba_ms,
+                               double apply_ms, double total_ms) {
   std::lock_guard<std::mutex> lock(stats_mutex_);
   stats_.local_ba_runs += ba.ran ? 1 : 0;
   stats_.local_ba_aborted += ba.aborted ? 1 : 0;
@@ -180,9 +185,9 @@ void LocalMapping::Process(const std::shared_ptr<KeyFrame>& kf) {
   stats_.max_ba_observations = std::max(stats_.max_ba_observations, ba.observations);
   stats_.edit_ms += edit_ms;
   stats_.ba_ms += ba_ms;
-  stats_.apply_ms += ms_since(t_apply);
+  stats_.apply_ms += apply_ms;
   ++stats_.keyframes_processed;
-  stats_.last_process_ms = ms_since(t0);
+  stats_.last_process_ms = total_ms;
 }
 
 // The keyframe goes into the recognition database and on to the observer (the loop closer).

@@ -102,6 +102,8 @@ class LocalMapping {
   void MarkMapUpdated();
   void WaitForApply();
   void HandOver(const std::shared_ptr<KeyFrame>& kf);
+  void RecordStats(const LocalBAStats& ba, double edit_ms, double ba_ms, double apply_ms,
+                   double total_ms);
   bool HasNewKeyFrames() const;
 
   LocalMappingOptions options_;

@@ -127,15 +127,17 @@ FrameResult SparseSlam::ProcessFrame(const cv::Mat& gray, const cv::Mat& depth, 
 }
 
 void SparseSlam::WaitForBackEnd(size_t index) {
-  if (pending_ba_frame_ && index < *pending_ba_frame_ + options_.ba_lag_frames) {
+  const bool lagging = pending_ba_frame_ && index < *pending_ba_frame_ + options_.ba_lag_frames;
+  if (lagging) {
     local_mapping_->WaitUntilMapUpdated();
     loop_closing_->WaitUntilIdle();
   } else {
     CompleteBackEnd();
   }
+  // Read after the waits: the loop closer may just have finished a loop.
   const std::optional<size_t> loop_frame = loop_closing_->PendingGlobalBAFrame();
   if (loop_frame && index >= *loop_frame + options_.global_ba_merge_frames) {
-    CompleteBackEnd();  // a pending local BA would overwrite the merged poses
+    if (lagging) CompleteBackEnd();  // a pending local BA would overwrite the merged poses
     loop_closing_->MergeGlobalBA();
   }
 }
