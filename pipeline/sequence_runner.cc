@@ -105,6 +105,16 @@ nlohmann::json EvaluateAgainstGroundTruth(const io::Sequence& seq,
   return j;
 }
 
+io::Trajectory TrackedTrajectory(const std::vector<FinalPose>& poses) {
+  io::Trajectory tum;
+  for (const FinalPose& p : poses) {
+    if (p.lost) continue;
+    tum.stamps.push_back(p.timestamp);
+    tum.poses.push_back(p.T_world_cam);
+  }
+  return tum;
+}
+
 namespace {
 
 std::ofstream OpenOutput(const fs::path& file) {
@@ -257,12 +267,7 @@ bool RunFrames(const io::Sequence& seq, depth::DepthSource& source, SlamSystem& 
 // number of poses in the TUM file.
 size_t WriteTrajectories(const std::vector<FinalPose>& poses, const fs::path& out, size_t first,
                          size_t processed) {
-  io::Trajectory tum;
-  for (const FinalPose& p : poses) {
-    if (p.lost) continue;
-    tum.stamps.push_back(p.timestamp);
-    tum.poses.push_back(p.T_world_cam);
-  }
+  const io::Trajectory tum = TrackedTrajectory(poses);
   io::WriteTumTrajectory(out / "trajectory.tum", tum);
   io::WriteKittiTrajectory(out / "trajectory.kitti", KittiLines(poses, first, first + processed));
   return tum.size();

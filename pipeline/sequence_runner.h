@@ -22,6 +22,7 @@
 #include "depth/depth_source.h"
 #include "geometry/se3.h"
 #include "io/sequence.h"
+#include "io/trajectory.h"
 
 namespace hsdslam::pipeline {
 
@@ -51,6 +52,10 @@ struct FinalPose {
   geometry::SE3 T_world_cam;
   bool lost = false;  // a pose the system carried through a lost frame (left out of TUM/ATE)
 };
+
+// The poses of the frames that were not lost, as a TUM trajectory (ORB-SLAM3 leaves lost
+// frames out of its TUM files).
+io::Trajectory TrackedTrajectory(const std::vector<FinalPose>& poses);
 
 // The interface every system (sparse, dense, hybrid) offers the runner.
 class SlamSystem {

@@ -418,13 +418,7 @@ std::vector<FinalPose> HybridSystem::FinalTrajectory() const {
 
 void HybridSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) const {
   const std::vector<FinalPose> sparse_poses = SparseFinal(slam_.sparse());
-  io::Trajectory sparse_traj;
-  for (const FinalPose& p : sparse_poses) {
-    if (p.lost) continue;
-    sparse_traj.stamps.push_back(p.timestamp);
-    sparse_traj.poses.push_back(p.T_world_cam);
-  }
-  io::WriteTumTrajectory(out / "sparse_trajectory.tum", sparse_traj);
+  io::WriteTumTrajectory(out / "sparse_trajectory.tum", TrackedTrajectory(sparse_poses));
   const io::PointCloud cloud = dense::StableSurfelCloud(slam_.map());
   const bool has_map = slam_.options().mode != HybridMode::kSparse;
   if (has_map) io::WritePly(out / "map.ply", cloud);  // mode sparse builds no map
