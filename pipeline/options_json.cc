@@ -125,6 +125,19 @@ void MergeKnownKeys(const nlohmann::json& patch, const std::string& where, nlohm
 
 namespace {
 
+// nlohmann maps an enum name it does not know to the enum's first value without a word: every
+// string must read back as it was given.
+void CheckStringsReadBack(const nlohmann::json& given, const nlohmann::json& read,
+                          const std::string& where) {
+  if (given.is_object()) {
+    for (const auto& [key, value] : given.items()) {
+      if (read.contains(key)) CheckStringsReadBack(value, read.at(key), where + "." + key);
+    }
+  } else if (given.is_string() && given != read) {
+    throw std::invalid_argument(where + ": unknown value " + given.dump());
+  }
+}
+
 template <typename T>
 void Merge(const nlohmann::json& j, const std::string& where, T* o) {
   nlohmann::json current = *o;
@@ -134,6 +147,7 @@ void Merge(const nlohmann::json& j, const std::string& where, T* o) {
   } catch (const nlohmann::json::exception& e) {
     throw std::invalid_argument(where + ": " + e.what());
   }
+  CheckStringsReadBack(current, nlohmann::json(*o), where);
 }
 
 }  // namespace

@@ -59,5 +59,22 @@ TEST(OptionsJson, UnknownKeysAndWrongTypesAreErrorsNamingThem) {
   EXPECT_THROW(MergeJson(nlohmann::json::parse("[1]"), "dense", &o), std::invalid_argument);
 }
 
+// An enum name with a typo must not become the enum's first value.
+TEST(OptionsJson, UnknownEnumNamesAreErrors) {
+  dense::DenseSlamOptions o;
+  try {
+    MergeJson(nlohmann::json::parse(R"({"fusion": {"noise": {"kind": "relatve"}}})"), "dense", &o);
+    FAIL() << "an unknown enum name was accepted";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("dense.fusion.noise.kind"), std::string::npos)
+        << e.what();
+  }
+  MergeJson(nlohmann::json::parse(R"({"fusion": {"noise": {"kind": "stereo"}}})"), "dense", &o);
+  EXPECT_EQ(o.fusion.noise.kind, io::DepthNoiseKind::kStereo);
+  HybridSlamOptions h;
+  EXPECT_THROW(MergeJson(nlohmann::json::parse(R"({"mode": "HL"})"), "hybrid", &h),
+               std::invalid_argument);
+}
+
 }  // namespace
 }  // namespace hsdslam::pipeline

@@ -43,7 +43,7 @@ class CliConfig : public ::testing::Test {
 };
 
 TEST_F(CliConfig, PrintedConfigRunsAgainWithByteIdenticalOutputs) {
-  for (const std::string cmd : {"sparse", "dense"}) {
+  for (const std::string cmd : {"sparse", "dense", "run"}) {
     const fs::path c = dir_ / (cmd + ".json");
     testing::CliResult r = Run(cmd, "--depth gt --frames 15 --print-config > " + Quote(c));
     ASSERT_EQ(r.code, 0) << Slurp(c);
