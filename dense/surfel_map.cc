@@ -160,4 +160,33 @@ size_t SurfelMap::CountStable() const {
   return n;
 }
 
+std::vector<uint64_t> SurfelMap::BlockKeys() const {
+  std::vector<uint64_t> keys(blocks_.size());
+  for (const auto& [key, b] : block_of_key_) keys[b] = key;
+  return keys;
+}
+
+SurfelMap SurfelMap::FromBlocks(SurfelMapOptions options, std::vector<Block> blocks,
+                                const std::vector<uint64_t>& keys) {
+  if (keys.size() != blocks.size()) {
+    throw std::invalid_argument("SurfelMap::FromBlocks: one key per block expected");
+  }
+  SurfelMap map(options);
+  for (uint32_t b = 0; b < blocks.size(); ++b) {
+    if (keys[b] >= (1ull << 63) || !map.block_of_key_.emplace(keys[b], b).second) {
+      throw std::invalid_argument("SurfelMap::FromBlocks: bad or duplicate block key " +
+                                  std::to_string(keys[b]));
+    }
+    for (const Surfel& s : blocks[b].surfels) {
+      if (!s.position.allFinite() || !s.normal.allFinite() || !std::isfinite(s.radius)) {
+        throw std::invalid_argument("SurfelMap::FromBlocks: non-finite position/normal/radius");
+      }
+      if (!map.IsStable(s)) map.blocks_with_unstable_.insert(b);
+    }
+    map.size_ += blocks[b].surfels.size();
+  }
+  map.blocks_ = std::move(blocks);
+  return map;
+}
+
 }  // namespace hsdslam::dense

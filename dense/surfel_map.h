@@ -94,6 +94,14 @@ class SurfelMap {
                                      float max_depth, int now, TimeFilter filter) const;
 
   size_t CountStable() const;
+
+  // For saving (dense/surfel_map_io.h): the spatial key of every block, in index order.
+  std::vector<uint64_t> BlockKeys() const;
+  // Rebuilds a saved map exactly (block order, bounds and time bounds kept, so a reloaded map
+  // behaves as the saved one). Throws std::invalid_argument on duplicate or out-of-range keys
+  // and non-finite surfels.
+  static SurfelMap FromBlocks(SurfelMapOptions options, std::vector<Block> blocks,
+                              const std::vector<uint64_t>& keys);
   template <typename Fn>
   void ForEach(Fn&& fn) const {
     for (const Block& b : blocks_) {
