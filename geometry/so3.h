@@ -20,6 +20,13 @@ class SO3 {
   explicit SO3(const Mat3& R);
 
   static SO3 Exp(const Vec3& omega);
+  // Takes a quaternion that is already unit length as it is, bit for bit (a saved map reloads
+  // exactly); the caller checks the norm.
+  static SO3 FromUnitQuaternion(const Eigen::Quaterniond& q) {
+    SO3 r;
+    r.q_ = q;
+    return r;
+  }
   Vec3 Log() const;
 
   SO3 Inverse() const { return SO3(q_.conjugate()); }

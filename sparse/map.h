@@ -68,6 +68,7 @@ class MapPoint {
 
  private:
   friend class Map;
+  friend struct MapCodec;  // sparse/map_io.cc
   uint64_t id_;
   Eigen::Vector3d position_;
   std::map<uint64_t, int> observations_;
@@ -134,6 +135,7 @@ class KeyFrame {
 
  private:
   friend class Map;
+  friend struct MapCodec;
   uint64_t id_;
   size_t frame_index_;
   double timestamp_;
@@ -201,6 +203,7 @@ class Map {
                                                    const geometry::SE3& T_cam_ref) const;
 
  private:
+  friend struct MapCodec;
   void AddConnection(KeyFrame& kf, const std::shared_ptr<KeyFrame>& other, int weight);
   void EraseConnection(KeyFrame& kf, uint64_t other_id);
   void SortConnections(KeyFrame& kf);

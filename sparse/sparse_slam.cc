@@ -4,6 +4,8 @@
 #include <cmath>
 #include <stdexcept>
 
+#include "sparse/map_io.h"
+
 namespace hsdslam::sparse {
 
 void SparseSlamOptions::Check() const {
@@ -144,6 +146,21 @@ void SparseSlam::CompleteBackEnd() {
   local_mapping_->WaitUntilIdle();
   loop_closing_->WaitUntilIdle();
   pending_ba_frame_.reset();
+}
+
+void SparseSlam::SaveMap(const std::filesystem::path& file) const {
+  std::lock_guard<std::mutex> lock(map_->mutex());
+  SaveSparseMap(file, *map_, *calib_, *vocabulary_);
+}
+
+void SparseSlam::LoadMap(const std::filesystem::path& file, bool localize) {
+  CompleteBackEnd();
+  std::lock_guard<std::mutex> lock(map_->mutex());
+  if (map_->NumKeyFrames() > 0 || !tracking_->records().empty()) {
+    throw std::logic_error("sparse: LoadMap needs a system that has processed no frame");
+  }
+  LoadSparseMap(file, calib_, *vocabulary_, map_.get(), database_.get());
+  tracking_->StartInLoadedMap(localize);
 }
 
 void SparseSlam::Finish() {

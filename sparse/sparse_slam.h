@@ -2,6 +2,7 @@
 // of the dense map; loop closing works on the keyframes local mapping has finished.
 #pragma once
 
+#include <filesystem>
 #include <memory>
 #include <mutex>
 #include <opencv2/core.hpp>
@@ -109,6 +110,12 @@ class SparseSlam {
                            double timestamp);
   // Waits until local mapping has processed every keyframe.
   void Finish();
+
+  // The map on disk (sparse/map_io.h). SaveMap after Finish(); LoadMap before the first frame,
+  // into this (empty) system: tracking then relocalises into the loaded map and reports poses in
+  // its frame; with `localize` no keyframes are added. Both throw io::IoError naming the file.
+  void SaveMap(const std::filesystem::path& file) const;
+  void LoadMap(const std::filesystem::path& file, bool localize);
 
   // Current keyframe poses (they change after local BA), sorted by id.
   std::vector<KeyFramePose> KeyFramePoses() const;

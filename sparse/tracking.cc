@@ -117,7 +117,7 @@ TrackResult Tracking::Track(std::shared_ptr<Features> features, size_t index, do
         velocity_ = *current_.T_cam_world * last_.T_cam_world->Inverse();
       }
       const auto t2 = std::chrono::steady_clock::now();
-      if (NeedNewKeyFrame()) result.new_keyframe = CreateNewKeyFrame();
+      if (!localize_ && NeedNewKeyFrame()) result.new_keyframe = CreateNewKeyFrame();
       result.times.keyframe_ms = MsSince(t2);
       DiscardOutliers();
     } else {
@@ -148,6 +148,15 @@ TrackResult Tracking::Track(std::shared_ptr<Features> features, size_t index, do
     records_.push_back(r);
   }
   return result;
+}
+
+void Tracking::StartInLoadedMap(bool localize) {
+  state_ = TrackingState::kLost;
+  localize_ = localize;
+  has_last_ = false;
+  velocity_.reset();
+  reference_kf_.reset();
+  last_keyframe_.reset();
 }
 
 bool Tracking::Initialize() {

@@ -56,6 +56,11 @@ class Tracking {
 
   TrackingState state() const { return state_; }
 
+  // Continues in a map loaded from disk: lost until a frame relocalises into it (bag of words +
+  // PnP). With `localize` no keyframe is ever created, so local mapping and loop closing never
+  // see one and the map keeps its shape (ORB-SLAM3's localisation mode).
+  void StartInLoadedMap(bool localize);
+
   // Where each tracked frame sits relative to its reference keyframe (for the final trajectory,
   // re-expressed after BA).
   struct Record {
@@ -89,6 +94,7 @@ class Tracking {
   LocalMapping& local_mapping_;
 
   TrackingState state_ = TrackingState::kNotInitialized;
+  bool localize_ = false;
   Frame current_, last_;
   bool has_last_ = false;
   std::optional<geometry::SE3> velocity_;  // T_cur_last
