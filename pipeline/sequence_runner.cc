@@ -39,6 +39,18 @@ std::string_view FrameStatusName(FrameStatus s) {
 
 void SequenceRunnerOptions::Check() const {
   if (out.empty()) throw std::invalid_argument("SequenceRunnerOptions: out must be set");
+  if (localize && load_map.empty()) throw std::invalid_argument("--localize needs --load-map DIR");
+  if (!load_map.empty() && !fs::is_directory(load_map)) {
+    throw io::IoError(load_map, "--load-map: no such folder");
+  }
+}
+
+void SlamSystem::SaveMap(const fs::path& /*dir*/) const {
+  throw std::invalid_argument("this system cannot save its map");
+}
+
+void SlamSystem::LoadMap(const fs::path& /*dir*/, bool /*localize*/) {
+  throw std::invalid_argument("this system cannot load a map");
 }
 
 size_t CheckedEndFrame(const io::Sequence& seq, size_t first, size_t frames) {
@@ -285,6 +297,7 @@ nlohmann::json SequenceRunner::Run(SlamSystem& system, const std::atomic<bool>* 
   const auto t_start = Clock::now();
   const size_t end = CheckedEndFrame(seq_, options_.first, options_.frames);
   fs::create_directories(options_.out);
+  if (!options_.load_map.empty()) system.LoadMap(options_.load_map, options_.localize);
   RunLog log;
   const bool interrupted = !RunFrames(seq_, depth_, system, options_, end, stop, &log);
   if (interrupted) spdlog::warn("interrupted: writing the outputs of the frames done so far");
@@ -308,6 +321,15 @@ nlohmann::json SequenceRunner::Run(SlamSystem& system, const std::atomic<bool>* 
   summary["latency"] = LatencySummary(log);
   system.WriteOutputs(options_.out, &summary);
   summary.update(EvaluateAgainstGroundTruth(seq_, poses));
+  if (!options_.load_map.empty()) {
+    summary["map_loaded"] = options_.load_map.string();
+    summary["localize"] = options_.localize;
+  }
+  if (!options_.save_map.empty()) {
+    fs::create_directories(options_.save_map);
+    system.SaveMap(options_.save_map);
+    summary["map_saved"] = options_.save_map.string();
+  }
   summary["wall_s"] = io::MsSince(t_start) / 1000.0;
   WriteSummary(options_.out / "summary.json", summary);
   if (summary.contains("ate_se3_rmse_m")) {

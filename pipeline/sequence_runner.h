@@ -66,14 +66,22 @@ class SlamSystem {
   virtual std::vector<FinalPose> FinalTrajectory() const = 0;
   // The system's own output files, and its figures added to the summary.
   virtual void WriteOutputs(const std::filesystem::path& out, nlohmann::json* summary) const = 0;
+  // Writes the system's maps into the folder `dir` (sparse.map, surfels.map); io::IoError.
+  virtual void SaveMap(const std::filesystem::path& dir) const;
+  // Before the first frame: continues from the maps in `dir`; with `localize` only tracks against
+  // them. io::IoError for a bad map, std::invalid_argument where the system cannot.
+  virtual void LoadMap(const std::filesystem::path& dir, bool localize);
 };
 
 struct SequenceRunnerOptions {
   std::filesystem::path out;
   size_t first = 0;
-  size_t frames = 0;     // 0: to the end of the sequence
-  bool progress = true;  // a progress line on stderr every 10 %
-  void Check() const;    // throws std::invalid_argument
+  size_t frames = 0;               // 0: to the end of the sequence
+  bool progress = true;            // a progress line on stderr every 10 %
+  std::filesystem::path save_map;  // folder the maps are saved to at the end (empty: none)
+  std::filesystem::path load_map;  // folder of maps to continue from (empty: a new map)
+  bool localize = false;           // track against the loaded map without changing it
+  void Check() const;              // throws std::invalid_argument
 };
 
 // The frame range [first, end) of `seq`; throws for an empty sequence or `first` past its end.

@@ -9,6 +9,7 @@
 
 #include "dense/render.h"
 #include "dense/surfel_export.h"
+#include "dense/surfel_map_io.h"
 #include "io/error.h"
 #include "io/ply.h"
 #include "io/timing.h"
@@ -259,6 +260,18 @@ void SparseSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) co
                slam_.NumMapPoints(), s["tracking_fps"].get<double>());
 }
 
+void SparseSystem::SaveMap(const fs::path& dir) const {
+  slam_.SaveMap(dir / "sparse.map");
+  vocabulary_.vocabulary->Save(dir / "vocabulary.voc");
+}
+
+void SparseSystem::LoadMap(const fs::path& dir, bool localize) {
+  slam_.LoadMap(dir / "sparse.map", localize);
+  spdlog::info("sparse: loaded {} keyframes, {} map points from {}{}", slam_.NumKeyFrames(),
+               slam_.NumMapPoints(), (dir / "sparse.map").string(),
+               localize ? " (localisation only)" : "");
+}
+
 // ---- dense ----
 
 DenseSystem::DenseSystem(const geometry::PinholeCamera& camera,
@@ -336,6 +349,10 @@ void DenseSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) con
                frames_, tracked_, slam_.map().size(), cloud.size(), med);
 }
 
+void DenseSystem::SaveMap(const fs::path& dir) const {
+  dense::SaveSurfelMap(dir / "surfels.map", slam_.map(), slam_.frames());
+}
+
 // ---- hybrid ----
 
 HybridSystem::HybridSystem(const io::Sequence& seq, double baseline, VocabularyChoice vocabulary,
@@ -400,6 +417,12 @@ FrameReport HybridSystem::Process(const io::Frame& frame, const cv::Mat& depth) 
 }
 
 // Poses after every deformation (Results() holds them bent with the map).
+void HybridSystem::SaveMap(const fs::path& dir) const {
+  slam_.sparse().SaveMap(dir / "sparse.map");
+  vocabulary_.vocabulary->Save(dir / "vocabulary.voc");
+  dense::SaveSurfelMap(dir / "surfels.map", slam_.dense().map(), slam_.dense().frames());
+}
+
 std::vector<FinalPose> HybridSystem::FinalTrajectory() const {
   std::vector<FinalPose> out;
   for (const HybridFrameResult& r : slam_.Results()) {

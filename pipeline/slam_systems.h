@@ -47,6 +47,8 @@ class SparseSystem : public SlamSystem {
   void Finish() override { slam_.Finish(); }
   std::vector<FinalPose> FinalTrajectory() const override;
   void WriteOutputs(const std::filesystem::path& out, nlohmann::json* summary) const override;
+  void SaveMap(const std::filesystem::path& dir) const override;
+  void LoadMap(const std::filesystem::path& dir, bool localize) override;
   const sparse::SparseSlam& slam() const { return slam_; }
 
  private:
@@ -71,6 +73,7 @@ class DenseSystem : public SlamSystem {
   void Finish() override {}
   std::vector<FinalPose> FinalTrajectory() const override { return poses_; }
   void WriteOutputs(const std::filesystem::path& out, nlohmann::json* summary) const override;
+  void SaveMap(const std::filesystem::path& dir) const override;
 
  private:
   dense::DenseSlam slam_;
@@ -91,6 +94,7 @@ class HybridSystem : public SlamSystem {
   void Finish() override { slam_.Finish(); }
   std::vector<FinalPose> FinalTrajectory() const override;
   void WriteOutputs(const std::filesystem::path& out, nlohmann::json* summary) const override;
+  void SaveMap(const std::filesystem::path& dir) const override;
   const HybridSlam& slam() const { return slam_; }
 
  private:

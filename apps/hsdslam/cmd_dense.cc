@@ -40,6 +40,7 @@ struct DenseArgs {
   bool prealign = false;
   bool filtered_vertices = false;
   ConfigCli config;
+  MapCliOptions maps;
 };
 
 // Every option of a dense run, resolved for the sequence, as JSON (see config_cli.h).
@@ -89,7 +90,7 @@ int RunDense(const DenseArgs& args, const DenseArgs& defaults) {
   dense::ApplyDepthNoise(source->Noise(*seq), &options);
   pipeline::DenseSystem system(seq->Camera(), options,
                                {.enabled = config.at("render").get<bool>()});
-  return RunSequence(*seq, *source, system, first, frames, args.out, config, stop);
+  return RunSequence(*seq, *source, system, first, frames, args.out, config, stop, args.maps);
 }
 
 }  // namespace
@@ -144,6 +145,7 @@ void AddDenseCommand(CLI::App& app) {
       "--filtered-vertices", args->filtered_vertices,
       "Track with points from the bilateral-filtered depth (EF) instead of the raw depth");
   AddConfigOptions(*sub, args->config);
+  AddMapCliOptions(*sub, args->maps, false);
   sub->footer(
       "Writes OUT/trajectory.tum (tracked frames), OUT/trajectory.kitti (one line per frame), "
       "OUT/trajectory_online.tum, OUT/map.ply (stable surfels), OUT/frames.csv (per-frame "

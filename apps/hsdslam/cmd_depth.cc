@@ -1,16 +1,16 @@
 // hsdslam depth: a metric depth map per frame of a sequence from any depth source, written as
 // 16-bit PNGs (metres x 256) named like the frames' images, with colour previews and the scale
 // chosen per frame.
+#include <spdlog/spdlog.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <fstream>
 #include <iostream>
-#include <vector>
-
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
-#include <spdlog/spdlog.h>
+#include <vector>
 
 #include "apps/hsdslam/commands.h"
 #include "apps/hsdslam/depth_cli.h"
@@ -66,7 +66,8 @@ int RunDepth(const DepthArgs& args) {
     io::WriteDepthPng(out / (name + ".png"), d.depth, 256.0);
     if (args.preview) {
       const auto file = out / "preview" / (name + ".jpg");
-      if (!cv::imwrite(file.string(), depth::ColorizeDepth(d.depth))) throw io::IoError(file, "cannot write");
+      if (!cv::imwrite(file.string(), depth::ColorizeDepth(d.depth)))
+        throw io::IoError(file, "cannot write");
     }
     if (args.confidence && !d.confidence.empty()) {
       cv::Mat c8;
@@ -100,10 +101,12 @@ int RunDepth(const DepthArgs& args) {
 
 void AddDepthCommand(CLI::App& app) {
   auto args = std::make_shared<DepthArgs>();
-  auto* sub = app.add_subcommand("depth", "Compute a metric depth map per frame from a depth source");
+  auto* sub =
+      app.add_subcommand("depth", "Compute a metric depth map per frame from a depth source");
   sub->add_option("SEQUENCE", args->sequence, "Dataset folder (KITTI, TUM RGB-D, 7-Scenes, ...)")
       ->required();
-  sub->add_option("--out", args->out, "Output folder: NAME.png (metres x 256), preview/, scales.csv")
+  sub->add_option("--out", args->out,
+                  "Output folder: NAME.png (metres x 256), preview/, scales.csv")
       ->required();
   sub->add_option("--first", args->first, "First frame index")->capture_default_str();
   sub->add_option("--count", args->count, "Number of frames (0 = to the end)")

@@ -1,9 +1,9 @@
 // hsdslam eval: trajectory accuracy of an estimate against ground truth.
+#include <fmt/format.h>
+
 #include <fstream>
 #include <iostream>
 #include <memory>
-
-#include <fmt/format.h>
 #include <nlohmann/json.hpp>
 
 #include "apps/hsdslam/commands.h"
@@ -76,10 +76,8 @@ void AddEvalCommand(CLI::App& app) {
   auto* sub = app.add_subcommand(
       "eval",
       "Trajectory accuracy: ATE after Umeyama alignment, RPE, and the KITTI devkit's t_rel/r_rel");
-  sub->add_option("--gt", args->gt, "Ground-truth trajectory (KITTI or TUM)")
-      ->required();
-  sub->add_option("--est", args->est, "Estimated trajectory (KITTI or TUM)")
-      ->required();
+  sub->add_option("--gt", args->gt, "Ground-truth trajectory (KITTI or TUM)")->required();
+  sub->add_option("--est", args->est, "Estimated trajectory (KITTI or TUM)")->required();
   sub->add_option("--format", args->format,
                   "File format: auto (by content), kitti (12/13 numbers a line, associated by "
                   "index) or tum (t tx ty tz qx qy qz qw, associated by timestamp)")

@@ -2,7 +2,6 @@
 #include <fstream>
 #include <iostream>
 #include <memory>
-
 #include <nlohmann/json.hpp>
 
 #include "apps/hsdslam/commands.h"
@@ -64,8 +63,9 @@ void AddEvalDepthCommand(CLI::App& app) {
                   "Folder of ground-truth depth maps (16-bit PNG, 0 = no data); each one needs "
                   "a prediction of the same file name")
       ->required();
-  sub->add_option("--cap", args->cap, "Largest ground-truth depth used, metres; predictions are "
-                                      "clamped to it")
+  sub->add_option("--cap", args->cap,
+                  "Largest ground-truth depth used, metres; predictions are "
+                  "clamped to it")
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
   sub->add_flag("--garg-crop", args->garg_crop, "Evaluate only inside the Eigen-split Garg crop");

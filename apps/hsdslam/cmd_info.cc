@@ -1,16 +1,15 @@
 // `hsdslam info PATH [--json OUT]`: what a dataset folder holds, as the readers see it.
+#include <fmt/format.h>
+
 #include <algorithm>
 #include <cmath>
 #include <fstream>
 #include <iostream>
-#include <string>
-#include <vector>
-
-#include <fmt/format.h>
 #include <nlohmann/json.hpp>
-
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <string>
+#include <vector>
 
 #include "apps/hsdslam/commands.h"
 #include "apps/hsdslam/json_file.h"
@@ -135,8 +134,9 @@ int RunInfo(const InfoArgs& args) {
 void AddInfoCommand(CLI::App& app) {
   auto args = std::make_shared<InfoArgs>();
   auto* sub = app.add_subcommand(
-      "info", "Detect a dataset's format and print its frames, resolution, intrinsics, rate, "
-              "channels (right, depth, LiDAR, ground truth) and ground-truth path length");
+      "info",
+      "Detect a dataset's format and print its frames, resolution, intrinsics, rate, "
+      "channels (right, depth, LiDAR, ground truth) and ground-truth path length");
   sub->add_option("path", args->path,
                   "Dataset folder: a KITTI odometry sequence (or a root with one sequence), a "
                   "KITTI raw drive, a TUM RGB-D folder or a 7-Scenes folder")

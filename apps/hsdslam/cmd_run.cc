@@ -36,6 +36,7 @@ struct RunArgs {
   SparseCliOptions sparse;
   DepthCliOptions depth;
   ConfigCli config;
+  MapCliOptions maps;
 };
 
 // Every option of a hybrid run, resolved for the sequence, as JSON (see config_cli.h).
@@ -92,12 +93,12 @@ int RunHybrid(const RunArgs& args, const RunArgs& defaults) {
 
   const nlohmann::json& vocab_config = config.at("vocabulary");
   pipeline::VocabularyChoice vocab = pipeline::LoadOrTrainVocabulary(
-      vocab_config.at("file").get<std::string>(), *seq, first,
+      VocabularyFileFor(vocab_config.at("file").get<std::string>(), args.maps), *seq, first,
       pipeline::CheckedEndFrame(*seq, first, frames), vocab_config.at("train_frames").get<size_t>(),
       options.sparse.orb);
   pipeline::HybridSystem system(*seq, config.at("baseline").get<double>(), std::move(vocab),
                                 options, {.enabled = config.at("render").get<bool>()});
-  return RunSequence(*seq, *depth_source, system, first, frames, args.out, config, stop);
+  return RunSequence(*seq, *depth_source, system, first, frames, args.out, config, stop, args.maps);
 }
 
 }  // namespace
@@ -142,6 +143,7 @@ void AddRunCommand(CLI::App& app) {
                 "Sparse loops correct the trajectory but do not bend the dense map");
   sub->add_flag("--no-render", args->no_render, "Do not write the PNG renders");
   AddConfigOptions(*sub, args->config);
+  AddMapCliOptions(*sub, args->maps, false);
   sub->footer(
       "Writes OUT/trajectory.tum and OUT/trajectory.kitti (the hybrid poses, bent with the map at "
       "each loop), OUT/sparse_trajectory.tum, OUT/map.ply (stable surfels), OUT/loops.csv (each "

@@ -26,6 +26,7 @@ struct SparseArgs {
   SparseCliOptions sparse;
   DepthCliOptions depth;
   ConfigCli config;
+  MapCliOptions maps;
 };
 
 // Every option of a sparse run, resolved for the sequence, as JSON (see config_cli.h).
@@ -63,13 +64,13 @@ int RunSparse(const SparseArgs& args, const SparseArgs& defaults) {
   depth_source->CheckSequence(*seq);
 
   const nlohmann::json& vocab_config = config.at("vocabulary");
-  pipeline::VocabularyChoice vocab =
-      pipeline::LoadOrTrainVocabulary(vocab_config.at("file").get<std::string>(), *seq, first,
-                                      pipeline::CheckedEndFrame(*seq, first, frames),
-                                      vocab_config.at("train_frames").get<size_t>(), options.orb);
+  pipeline::VocabularyChoice vocab = pipeline::LoadOrTrainVocabulary(
+      VocabularyFileFor(vocab_config.at("file").get<std::string>(), args.maps), *seq, first,
+      pipeline::CheckedEndFrame(*seq, first, frames), vocab_config.at("train_frames").get<size_t>(),
+      options.orb);
   pipeline::SparseSystem system(seq->Camera(), config.at("baseline").get<double>(),
                                 std::move(vocab), options);
-  return RunSequence(*seq, *depth_source, system, first, frames, args.out, config, stop);
+  return RunSequence(*seq, *depth_source, system, first, frames, args.out, config, stop, args.maps);
 }
 
 }  // namespace
@@ -86,6 +87,7 @@ void AddSparseCommand(CLI::App& app) {
   AddSparseCliOptions(*sub, args->sparse);
   AddDepthOptions(*sub, args->depth);
   AddConfigOptions(*sub, args->config);
+  AddMapCliOptions(*sub, args->maps, true);
   sub->footer(
       "Writes trajectory.tum (lost frames left out), trajectory.kitti (one line per frame), "
       "trajectory_online.tum, frames.csv (per-frame status and timing), keyframes.tum, "

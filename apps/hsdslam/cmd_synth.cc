@@ -1,9 +1,9 @@
 // hsdslam synth: renders a driving sequence with complete ground truth (KITTI odometry layout).
+#include <spdlog/spdlog.h>
+
 #include <cstdio>
 #include <memory>
 #include <string>
-
-#include <spdlog/spdlog.h>
 
 #include "apps/hsdslam/commands.h"
 #include "apps/hsdslam/progress.h"
@@ -63,8 +63,8 @@ int RunSynth(const SynthArgs& a) {
   });
   if (bar) bar->Finish();
   spdlog::info("wrote {} frames ({:.0f} m, {} surface points) to {} in {:.1f} s ({:.1f} frames/s)",
-               summary.frames, summary.path_length_m, summary.surface_points, a.out, summary.seconds,
-               summary.frames / std::max(summary.seconds, 1e-9));
+               summary.frames, summary.path_length_m, summary.surface_points, a.out,
+               summary.seconds, summary.frames / std::max(summary.seconds, 1e-9));
   return 0;
 }
 
@@ -73,22 +73,29 @@ int RunSynth(const SynthArgs& a) {
 void AddSynthCommand(CLI::App& app) {
   auto args = std::make_shared<SynthArgs>();
   auto* sub = app.add_subcommand(
-      "synth", "Render a driving sequence through a procedural town with exact ground truth: stereo "
-               "colour and grey images, depth, network-like predicted depth, 64-beam LiDAR, poses, "
-               "calibration and a dense ground-truth surface (KITTI odometry layout)");
-  sub->add_option("--out", args->out, "Output folder (new, empty, or a previous synth output)")->required();
+      "synth",
+      "Render a driving sequence through a procedural town with exact ground truth: stereo "
+      "colour and grey images, depth, network-like predicted depth, 64-beam LiDAR, poses, "
+      "calibration and a dense ground-truth surface (KITTI odometry layout)");
+  sub->add_option("--out", args->out, "Output folder (new, empty, or a previous synth output)")
+      ->required();
   sub->add_option("--preset", args->preset,
                   "loop: a block circuit driven twice (loop closure); figure8: crosses itself; "
                   "street: long drive, no revisit; short: 100-frame smoke test; pan: standing "
                   "still, the camera turning (2000 frames)")
       ->check(CLI::IsMember({"loop", "figure8", "street", "short", "pan"}))
       ->capture_default_str();
-  sub->add_option("--frames", args->frames, "Number of frames (0: the preset's default)")->capture_default_str();
-  sub->add_option("--seed", args->seed, "Seed of the town, the drive and all noise")->capture_default_str();
-  sub->add_option("--size", args->size, "Image size WxH (intrinsics scale with it)")->capture_default_str();
-  sub->add_flag("--clean", args->clean,
-                "No image noise, exposure/white-balance drift, vignetting, motion blur or LiDAR noise");
-  sub->add_option("--noise", args->noise, "Read-noise sigma in grey levels (0 turns image noise off)");
+  sub->add_option("--frames", args->frames, "Number of frames (0: the preset's default)")
+      ->capture_default_str();
+  sub->add_option("--seed", args->seed, "Seed of the town, the drive and all noise")
+      ->capture_default_str();
+  sub->add_option("--size", args->size, "Image size WxH (intrinsics scale with it)")
+      ->capture_default_str();
+  sub->add_flag(
+      "--clean", args->clean,
+      "No image noise, exposure/white-balance drift, vignetting, motion blur or LiDAR noise");
+  sub->add_option("--noise", args->noise,
+                  "Read-noise sigma in grey levels (0 turns image noise off)");
   sub->add_option("--blur", args->blur, "Shutter time for motion blur in ms (0 = off; default 4)");
   sub->add_flag("--no-lidar", args->no_lidar, "Do not write velodyne/ scans");
   sub->add_flag("--no-shadows", args->no_shadows, "Render without sun shadows (faster)");

@@ -1,5 +1,9 @@
 // hsdslam vocab: trains our own ORB bag-of-words vocabulary from image folders (no downloaded
 // vocabulary is needed) and describes an existing one.
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
+#include <tbb/parallel_for.h>
+
 #include <algorithm>
 #include <cctype>
 #include <chrono>
@@ -8,13 +12,9 @@
 #include <fstream>
 #include <iostream>
 #include <memory>
+#include <opencv2/imgcodecs.hpp>
 #include <string>
 #include <vector>
-
-#include <fmt/format.h>
-#include <opencv2/imgcodecs.hpp>
-#include <spdlog/spdlog.h>
-#include <tbb/parallel_for.h>
 
 #include "apps/hsdslam/commands.h"
 #include "apps/hsdslam/progress.h"
@@ -63,7 +63,7 @@ bool IsSixteenBitPng(const fs::path& p) {
 }
 
 std::vector<fs::path> CollectImages(const std::vector<std::string>& dirs, bool recursive,
-                                   size_t* sixteen_bit) {
+                                    size_t* sixteen_bit) {
   std::vector<fs::path> all;
   for (const std::string& d : dirs) {
     const fs::path dir(d);
@@ -175,8 +175,8 @@ int RunVocabTrain(const VocabTrainArgs& args) {
 
 int RunVocabInfo(const std::string& file) {
   const sparse::Vocabulary voc = sparse::Vocabulary::Load(file);
-  std::cout << fmt::format("{}: {} words, {} nodes, branching {}, depth {}\n", file,
-                           voc.NumWords(), voc.NumNodes(), voc.Branching(), voc.Depth());
+  std::cout << fmt::format("{}: {} words, {} nodes, branching {}, depth {}\n", file, voc.NumWords(),
+                           voc.NumNodes(), voc.Branching(), voc.Depth());
   return 0;
 }
 
@@ -194,16 +194,16 @@ void AddVocabCommand(CLI::App& app) {
       "train",
       "Extract ORB features from image folders and train a vocabulary (hierarchical "
       "k-majority tree with tf-idf weights) in hsdslam's own binary format");
-  train->add_option("--images", args->images,
-                    "Folders with .png/.jpg images (searched recursively)")
+  train
+      ->add_option("--images", args->images, "Folders with .png/.jpg images (searched recursively)")
       ->required()
       ->expected(1, -1);
   train->add_option("--out", args->out, "Output vocabulary file (e.g. orb.voc)")->required();
-  train->add_option("--max-images", args->max_images,
-                    "Use at most N images, spread evenly over all found (0 = all)")
+  train
+      ->add_option("--max-images", args->max_images,
+                   "Use at most N images, spread evenly over all found (0 = all)")
       ->capture_default_str();
-  train->add_option("--features", args->features, "ORB features per image")
-      ->capture_default_str();
+  train->add_option("--features", args->features, "ORB features per image")->capture_default_str();
   train->add_option("--branching", args->branching, "Children per tree node (k)")
       ->capture_default_str();
   train->add_option("--depth", args->depth, "Tree levels (L); up to k^L words")

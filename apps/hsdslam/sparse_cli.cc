@@ -80,15 +80,36 @@ double ResolvedBaseline(const SparseCliOptions& cli, const io::Sequence& seq) {
 
 int RunSequence(const io::Sequence& seq, depth::DepthSource& depth, pipeline::SlamSystem& system,
                 size_t first, size_t frames, const std::string& out, const nlohmann::json& config,
-                const pipeline::StopOnSignals& stop) {
+                const pipeline::StopOnSignals& stop, const MapCliOptions& maps) {
   WriteJsonFile(std::filesystem::path(out) / "config.json", config);
   pipeline::SequenceRunnerOptions options;
   options.out = out;
   options.first = first;
   options.frames = frames;
+  options.save_map = maps.save_map;
+  options.load_map = maps.load_map;
+  options.localize = maps.localize;
   pipeline::SequenceRunner runner(seq, depth, options);
   const nlohmann::json summary = runner.Run(system, stop.flag());
   return summary.value("interrupted", false) ? 130 : 0;
+}
+
+void AddMapCliOptions(CLI::App& sub, MapCliOptions& o, bool can_load) {
+  sub.add_option("--save-map", o.save_map,
+                 "Folder to save the maps to at the end (sparse.map, surfels.map, vocabulary.voc)");
+  if (!can_load) return;
+  sub.add_option("--load-map", o.load_map,
+                 "Folder of maps saved by --save-map to continue from: tracking relocalises into "
+                 "the map and reports poses in its frame (uses the folder's vocabulary.voc unless "
+                 "--vocab is given)");
+  sub.add_flag("--localize", o.localize,
+               "With --load-map: track against the loaded map without changing it (no keyframes, "
+               "local mapping or loop closing)");
+}
+
+std::string VocabularyFileFor(const std::string& file, const MapCliOptions& maps) {
+  if (!file.empty() || maps.load_map.empty()) return file;
+  return (std::filesystem::path(maps.load_map) / "vocabulary.voc").string();
 }
 
 void ReadRange(const nlohmann::json& config, const io::Sequence& seq, size_t* first,

@@ -44,13 +44,26 @@ void ApplySparseCliOptions(const SparseCliOptions& cli, const io::Sequence& seq,
 // The stereo baseline the tracker gets: --baseline, else the sequence's (0: virtual).
 double ResolvedBaseline(const SparseCliOptions& cli, const io::Sequence& seq);
 
+// --save-map / --load-map / --localize (maps in a folder: sparse.map, surfels.map,
+// vocabulary.voc).
+struct MapCliOptions {
+  std::string save_map;
+  std::string load_map;
+  bool localize = false;
+};
+// `can_load`: the command offers --load-map and --localize (not `dense`: it cannot relocalise).
+void AddMapCliOptions(CLI::App& sub, MapCliOptions& options, bool can_load);
+// The vocabulary file of a run: `file`, else the one saved beside a loaded map (the map's BoW
+// vectors only mean something in the vocabulary they were made with).
+std::string VocabularyFileFor(const std::string& file, const MapCliOptions& maps);
+
 // Runs frames [first, first + frames) (frames 0: to the end) of `seq` through `system` into `out`
 // (the SequenceRunner), stopping cleanly on `stop`. Returns the exit status: 0, or 130 when
 // interrupted.
 // `config` (the effective configuration) is written to OUT/config.json first.
 int RunSequence(const io::Sequence& seq, depth::DepthSource& depth, pipeline::SlamSystem& system,
                 size_t first, size_t frames, const std::string& out, const nlohmann::json& config,
-                const pipeline::StopOnSignals& stop);
+                const pipeline::StopOnSignals& stop, const MapCliOptions& maps);
 
 // The frame range of a configuration ("first", "frames"), checked against the sequence.
 void ReadRange(const nlohmann::json& config, const io::Sequence& seq, size_t* first,
