@@ -69,3 +69,12 @@ target_compile_definitions(cli_config_tests PRIVATE HSDSLAM_BINARY="$<TARGET_FIL
 add_dependencies(cli_config_tests hsdslam)
 gtest_discover_tests(cli_config_tests DISCOVERY_TIMEOUT 60
   PROPERTIES ENVIRONMENT "HSDSLAM_SHARED=${HSDSLAM_SHARED_DIR}")
+
+# --save-map / --load-map / --localize end to end on a drive the program renders.
+add_executable(cli_map_tests cli_map_test.cc)
+target_link_libraries(cli_map_tests PRIVATE hsdslam::dense hsdslam_testing GTest::gtest_main
+  nlohmann_json::nlohmann_json hsdslam_options)
+target_compile_definitions(cli_map_tests PRIVATE HSDSLAM_BINARY="$<TARGET_FILE:hsdslam>")
+add_dependencies(cli_map_tests hsdslam)
+gtest_discover_tests(cli_map_tests DISCOVERY_TIMEOUT 60
+  PROPERTIES ENVIRONMENT "HSDSLAM_SHARED=${HSDSLAM_SHARED_DIR}")

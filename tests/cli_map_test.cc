@@ -1,0 +1,152 @@
+// System tests of --save-map / --load-map / --localize: a map saved by one run, a second run that
+// starts elsewhere on the mapped road, relocalises into it and reports poses in its frame.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <string>
+
+#include "dense/surfel_map_io.h"
+#include "tests/cli.h"
+#include "tests/testing.h"
+
+namespace hsdslam {
+namespace {
+
+namespace fs = std::filesystem;
+using testing::Quote;
+using testing::ReadJson;
+using testing::RunHsdslam;
+
+// TUM trajectory: timestamp -> position.
+std::map<double, Eigen::Vector3d> ReadTumPositions(const fs::path& file) {
+  std::map<double, Eigen::Vector3d> out;
+  std::ifstream in(file);
+  for (std::string line; std::getline(in, line);) {
+    if (line.empty() || line[0] == '#') continue;
+    std::istringstream s(line);
+    double t, x, y, z;
+    s >> t >> x >> y >> z;
+    out[t] = {x, y, z};
+  }
+  return out;
+}
+
+std::vector<uint8_t> ReadBytes(const fs::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
+}
+
+class CliMap : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    dir_ = new fs::path(fs::temp_directory_path() / "hsdslam_tests" / "CliMap");
+    fs::remove_all(*dir_);
+    const testing::CliResult r =
+        RunHsdslam("synth --preset short --frames " + std::to_string(kFrames) +
+                   " --size 320x96 --no-lidar --out " + Quote(*dir_ / "seq"));
+    ASSERT_EQ(r.code, 0) << r.output;
+  }
+  static void TearDownTestSuite() { delete dir_; }
+  static constexpr int kFrames = testing::kSanitizerBuild ? 30 : 60;
+  static inline fs::path* dir_ = nullptr;
+};
+
+TEST_F(CliMap, LocalisationRunFindsItselfInTheSavedMapAndLeavesItUnchanged) {
+  const fs::path& d = *dir_;
+  const int mapped = kFrames * 2 / 3;
+  testing::CliResult r =
+      RunHsdslam("sparse " + Quote(d / "seq") + " --depth gt --frames " + std::to_string(mapped) +
+                 " --save-map " + Quote(d / "map") + " --out " + Quote(d / "a"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  for (const char* f : {"sparse.map", "vocabulary.voc"}) EXPECT_TRUE(fs::exists(d / "map" / f));
+  const nlohmann::json a = ReadJson(d / "a" / "summary.json");
+
+  const int start = kFrames / 3;
+  // Localisation mode adds no points, so it tracks only on mapped road: frames [start, mapped).
+  r = RunHsdslam("sparse " + Quote(d / "seq") + " --depth gt --first " + std::to_string(start) +
+                 " --frames " + std::to_string(mapped - start) + " --load-map " + Quote(d / "map") +
+                 " --localize --save-map " + Quote(d / "map2") + " --out " + Quote(d / "b"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  const nlohmann::json b = ReadJson(d / "b" / "summary.json");
+  EXPECT_EQ(b["keyframes"], a["keyframes"]);
+  EXPECT_EQ(b["map_points"], a["map_points"]);
+  EXPECT_EQ(b["frame_status"].value("relocalised", 0), 1) << b.dump();
+  EXPECT_EQ(b["frames_lost"].get<int>(), 0) << b.dump();
+  std::ifstream csv(d / "b" / "frames.csv");
+  std::string header, first_row;
+  std::getline(csv, header);
+  std::getline(csv, first_row);
+  EXPECT_NE(first_row.find(",relocalised,"), std::string::npos) << first_row;
+  // Poses in the map's frame: the frames both runs tracked agree without any alignment.
+  const auto pa = ReadTumPositions(d / "a" / "trajectory.tum");
+  const auto pb = ReadTumPositions(d / "b" / "trajectory.tum");
+  int common = 0;
+  for (const auto& [t, p] : pb) {
+    auto it = pa.find(t);
+    if (it == pa.end()) continue;
+    ++common;
+    // Run a's poses are final (after its BA), run b's are tracked against that final map.
+    EXPECT_LT((it->second - p).norm(), 0.1) << "t " << t;
+  }
+  EXPECT_EQ(common, mapped - start);
+  // Localisation leaves the map's structure as loaded (only tracking counters may move).
+  EXPECT_EQ(fs::file_size(d / "map" / "sparse.map"), fs::file_size(d / "map2" / "sparse.map"));
+}
+
+// Without --localize the loaded map grows: the run tracks past the mapped road.
+TEST_F(CliMap, ContinuingExtendsTheLoadedMap) {
+  const fs::path& d = *dir_;
+  const int mapped = kFrames / 2;
+  testing::CliResult r =
+      RunHsdslam("sparse " + Quote(d / "seq") + " --depth gt --frames " + std::to_string(mapped) +
+                 " --save-map " + Quote(d / "emap") + " --out " + Quote(d / "e1"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  r = RunHsdslam("sparse " + Quote(d / "seq") + " --depth gt --first " +
+                 std::to_string(mapped - 5) + " --load-map " + Quote(d / "emap") + " --out " +
+                 Quote(d / "e2"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  const nlohmann::json e1 = ReadJson(d / "e1" / "summary.json");
+  const nlohmann::json e2 = ReadJson(d / "e2" / "summary.json");
+  EXPECT_GT(e2["keyframes"].get<int>(), e1["keyframes"].get<int>());
+  EXPECT_EQ(e2["frames_lost"].get<int>(), 0) << e2.dump();
+  EXPECT_EQ(e2["frame_status"].value("relocalised", 0), 1) << e2.dump();
+}
+
+TEST_F(CliMap, DenseSavesTheFullSurfelMapThatReloadsByteIdentical) {
+  const fs::path& d = *dir_;
+  const testing::CliResult r =
+      RunHsdslam("dense " + Quote(d / "seq") + " --depth gt --frames 10 --no-render --save-map " +
+                 Quote(d / "dmap") + " --out " + Quote(d / "dense"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  const dense::LoadedSurfelMap m = dense::LoadSurfelMap(d / "dmap" / "surfels.map");
+  EXPECT_EQ(static_cast<int>(m.map.size()), ReadJson(d / "dense" / "summary.json")["surfels"]);
+  dense::SaveSurfelMap(d / "again.map", m.map, m.now);
+  EXPECT_EQ(ReadBytes(d / "dmap" / "surfels.map"), ReadBytes(d / "again.map"));
+}
+
+TEST_F(CliMap, BadMapFoldersAreClearErrors) {
+  const fs::path& d = *dir_;
+  testing::CliResult r = RunHsdslam("sparse " + Quote(d / "seq") + " --depth gt --load-map " +
+                                    Quote(d / "nowhere") + " --out " + Quote(d / "bad1"));
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("nowhere"), std::string::npos) << r.output;
+  fs::create_directories(d / "corrupt");
+  std::ofstream(d / "corrupt" / "sparse.map") << "not a map";
+  std::ofstream(d / "corrupt" / "vocabulary.voc") << "not a vocabulary";
+  r = RunHsdslam("sparse " + Quote(d / "seq") + " --depth gt --vocab-frames 5 --load-map " +
+                 Quote(d / "corrupt") + " --out " + Quote(d / "bad2"));
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("corrupt"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("terminate"), std::string::npos) << r.output;
+  r = RunHsdslam("sparse " + Quote(d / "seq") + " --depth gt --localize --out " +
+                 Quote(d / "bad3"));
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("--load-map"), std::string::npos) << r.output;
+}
+
+}  // namespace
+}  // namespace hsdslam
