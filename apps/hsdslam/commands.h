@@ -2,10 +2,9 @@
 // callback runs it through RunCommand.
 #pragma once
 
+#include <CLI/CLI.hpp>
 #include <functional>
 #include <string>
-
-#include <CLI/CLI.hpp>
 
 namespace hsdslam::app {
 
@@ -19,6 +18,7 @@ void AddDepthCommand(CLI::App& app);
 void AddDenseCommand(CLI::App& app);
 void AddSparseCommand(CLI::App& app);
 void AddRunCommand(CLI::App& app);
+void AddMapCommand(CLI::App& app);
 
 // Runs a command body: an exception becomes one "error: ..." line on stderr and exit status 1
 // (thrown on as CLI::RuntimeError so that main returns it); a non-zero return is passed on too.

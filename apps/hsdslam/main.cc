@@ -1,8 +1,8 @@
 // hsdslam: dense monocular SLAM for driving. One program, one subcommand per job.
+#include <spdlog/spdlog.h>
+
 #include <exception>
 #include <iostream>
-
-#include <spdlog/spdlog.h>
 
 #include "apps/hsdslam/commands.h"
 
@@ -29,9 +29,8 @@ int main(int argc, char** argv) {
   app.set_version_flag("--version", "hsdslam 0.1.0");
   bool verbose = false;
   app.add_flag("-v,--verbose", verbose, "Print debug messages");
-  app.parse_complete_callback([&] {
-    spdlog::set_level(verbose ? spdlog::level::debug : spdlog::level::info);
-  });
+  app.parse_complete_callback(
+      [&] { spdlog::set_level(verbose ? spdlog::level::debug : spdlog::level::info); });
   spdlog::set_pattern("[%H:%M:%S.%e] [%^%l%$] %v");
 
   hsdslam::app::AddInfoCommand(app);
@@ -44,6 +43,7 @@ int main(int argc, char** argv) {
   hsdslam::app::AddSparseCommand(app);
   hsdslam::app::AddRunCommand(app);
   hsdslam::app::AddDenseCommand(app);
+  hsdslam::app::AddMapCommand(app);
 
   try {
     app.parse(argc, argv);
