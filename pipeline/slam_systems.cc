@@ -260,9 +260,20 @@ void SparseSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) co
                slam_.NumMapPoints(), s["tracking_fps"].get<double>());
 }
 
+namespace {
+
+// Like the map files, the vocabulary replaces the previous one only once it is whole.
+void SaveVocabulary(const sparse::Vocabulary& vocabulary, const fs::path& dir) {
+  const fs::path tmp = dir / "vocabulary.voc.tmp";
+  vocabulary.Save(tmp);
+  fs::rename(tmp, dir / "vocabulary.voc");
+}
+
+}  // namespace
+
 void SparseSystem::SaveMap(const fs::path& dir) const {
   slam_.SaveMap(dir / "sparse.map");
-  vocabulary_.vocabulary->Save(dir / "vocabulary.voc");
+  SaveVocabulary(*vocabulary_.vocabulary, dir);
 }
 
 void SparseSystem::LoadMap(const fs::path& dir, bool localize) {
@@ -419,7 +430,7 @@ FrameReport HybridSystem::Process(const io::Frame& frame, const cv::Mat& depth) 
 // Poses after every deformation (Results() holds them bent with the map).
 void HybridSystem::SaveMap(const fs::path& dir) const {
   slam_.sparse().SaveMap(dir / "sparse.map");
-  vocabulary_.vocabulary->Save(dir / "vocabulary.voc");
+  SaveVocabulary(*vocabulary_.vocabulary, dir);
   dense::SaveSurfelMap(dir / "surfels.map", slam_.dense().map(), slam_.dense().frames());
 }
 
