@@ -9,6 +9,7 @@
 
 #include "dense/render.h"
 #include "dense/surfel_export.h"
+#include "dense/surfel_map_io.h"
 #include "io/error.h"
 #include "io/ply.h"
 #include "io/timing.h"
@@ -263,6 +264,29 @@ void SparseSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) co
                slam_.NumMapPoints(), s["tracking_fps"].get<double>());
 }
 
+namespace {
+
+// Like the map files, the vocabulary replaces the previous one only once it is whole.
+void SaveVocabulary(const sparse::Vocabulary& vocabulary, const fs::path& dir) {
+  const fs::path tmp = dir / "vocabulary.voc.tmp";
+  vocabulary.Save(tmp);
+  fs::rename(tmp, dir / "vocabulary.voc");
+}
+
+}  // namespace
+
+void SparseSystem::SaveMap(const fs::path& dir) const {
+  slam_.SaveMap(dir / "sparse.map");
+  SaveVocabulary(*vocabulary_.vocabulary, dir);
+}
+
+void SparseSystem::LoadMap(const fs::path& dir, bool localize) {
+  slam_.LoadMap(dir / "sparse.map", localize);
+  spdlog::info("sparse: loaded {} keyframes, {} map points from {}{}", slam_.NumKeyFrames(),
+               slam_.NumMapPoints(), (dir / "sparse.map").string(),
+               localize ? " (localisation only)" : "");
+}
+
 // ---- dense ----
 
 DenseSystem::DenseSystem(const geometry::PinholeCamera& camera,
@@ -342,6 +366,10 @@ void DenseSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) con
                frames_, tracked_, slam_.map().size(), cloud.size(), med);
 }
 
+void DenseSystem::SaveMap(const fs::path& dir) const {
+  dense::SaveSurfelMap(dir / "surfels.map", slam_.map(), slam_.frames());
+}
+
 // ---- hybrid ----
 
 HybridSystem::HybridSystem(const io::Sequence& seq, double baseline, VocabularyChoice vocabulary,
@@ -406,6 +434,12 @@ FrameReport HybridSystem::Process(const io::Frame& frame, const cv::Mat& depth) 
 }
 
 // Poses after every deformation (Results() holds them bent with the map).
+void HybridSystem::SaveMap(const fs::path& dir) const {
+  slam_.sparse().SaveMap(dir / "sparse.map");
+  SaveVocabulary(*vocabulary_.vocabulary, dir);
+  dense::SaveSurfelMap(dir / "surfels.map", slam_.dense().map(), slam_.dense().frames());
+}
+
 std::vector<FinalPose> HybridSystem::FinalTrajectory() const {
   std::vector<FinalPose> out;
   for (const HybridFrameResult& r : slam_.Results()) {

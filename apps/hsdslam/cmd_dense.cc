@@ -40,6 +40,7 @@ struct DenseArgs {
   bool prealign = false;
   bool filtered_vertices = false;
   ConfigCli config;
+  MapCliOptions maps;
 };
 
 // Every option of a dense run, resolved for the sequence, as JSON (see config_cli.h).
@@ -87,7 +88,7 @@ int RunDense(const DenseArgs& args, const DenseArgs& defaults) {
   options.Check();
   pipeline::DenseSystem system(seq->Camera(), options,
                                {.enabled = run.config.at("render").get<bool>()});
-  return run.Run(*seq, *source, system, args.out, stop);
+  return run.Run(*seq, *source, system, args.out, stop, args.maps);
 }
 
 }  // namespace
@@ -142,6 +143,7 @@ void AddDenseCommand(CLI::App& app) {
       "--filtered-vertices", args->filtered_vertices,
       "Track with points from the bilateral-filtered depth (EF) instead of the raw depth");
   AddConfigOptions(*sub, args->config);
+  AddMapCliOptions(*sub, args->maps, false);
   sub->footer(
       "Writes OUT/trajectory.tum (tracked frames), OUT/trajectory.kitti (one line per frame), "
       "OUT/trajectory_online.tum, OUT/map.ply (stable surfels), OUT/frames.csv (per-frame "

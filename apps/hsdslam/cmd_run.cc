@@ -36,6 +36,7 @@ struct RunArgs {
   SparseCliOptions sparse;
   DepthCliOptions depth;
   ConfigCli config;
+  MapCliOptions maps;
 };
 
 // Every option of a hybrid run, resolved for the sequence, as JSON (see config_cli.h).
@@ -86,9 +87,9 @@ int RunHybrid(const RunArgs& args, const RunArgs& defaults) {
   dense::ResolveDepthNoise(depth_source->Noise(*seq), &options.dense);
   options.Check();
   pipeline::HybridSystem system(*seq, run.config.at("baseline").get<double>(),
-                                run.Vocabulary(*seq, options.sparse.orb), options,
+                                run.Vocabulary(*seq, options.sparse.orb, args.maps), options,
                                 {.enabled = run.config.at("render").get<bool>()});
-  return run.Run(*seq, *depth_source, system, args.out, stop);
+  return run.Run(*seq, *depth_source, system, args.out, stop, args.maps);
 }
 
 }  // namespace
@@ -133,6 +134,7 @@ void AddRunCommand(CLI::App& app) {
                 "Sparse loops correct the trajectory but do not bend the dense map");
   sub->add_flag("--no-render", args->no_render, "Do not write the PNG renders");
   AddConfigOptions(*sub, args->config);
+  AddMapCliOptions(*sub, args->maps, false);
   sub->footer(
       "Writes OUT/trajectory.tum and OUT/trajectory.kitti (the hybrid poses, bent with the map at "
       "each loop), OUT/sparse_trajectory.tum, OUT/map.ply (stable surfels), OUT/loops.csv (each "

@@ -26,6 +26,7 @@ struct SparseArgs {
   SparseCliOptions sparse;
   DepthCliOptions depth;
   ConfigCli config;
+  MapCliOptions maps;
 };
 
 // Every option of a sparse run, resolved for the sequence, as JSON (see config_cli.h).
@@ -56,8 +57,8 @@ int RunSparse(const SparseArgs& args, const SparseArgs& defaults) {
   }
   const std::unique_ptr<depth::DepthSource> depth_source = run.OpenDepth(*seq, args.out);
   pipeline::SparseSystem system(seq->Camera(), run.config.at("baseline").get<double>(),
-                                run.Vocabulary(*seq, options.orb), options);
-  return run.Run(*seq, *depth_source, system, args.out, stop);
+                                run.Vocabulary(*seq, options.orb, args.maps), options);
+  return run.Run(*seq, *depth_source, system, args.out, stop, args.maps);
 }
 
 }  // namespace
@@ -74,6 +75,7 @@ void AddSparseCommand(CLI::App& app) {
   AddSparseCliOptions(*sub, args->sparse);
   AddDepthOptions(*sub, args->depth);
   AddConfigOptions(*sub, args->config);
+  AddMapCliOptions(*sub, args->maps, true);
   sub->footer(
       "Writes trajectory.tum (lost frames left out), trajectory.kitti (one line per frame), "
       "trajectory_online.tum, frames.csv (per-frame status and timing), keyframes.tum, "

@@ -80,6 +80,24 @@ double ResolvedBaseline(const SparseCliOptions& cli, const io::Sequence& seq) {
   return cli.baseline > 0 ? cli.baseline : seq.Baseline();
 }
 
+void AddMapCliOptions(CLI::App& sub, MapCliOptions& o, bool can_load) {
+  sub.add_option("--save-map", o.save_map,
+                 "Folder to save the maps to at the end (sparse.map, surfels.map, vocabulary.voc)");
+  if (!can_load) return;
+  sub.add_option("--load-map", o.load_map,
+                 "Folder of maps saved by --save-map to continue from: tracking relocalises into "
+                 "the map and reports poses in its frame (uses the folder's vocabulary.voc unless "
+                 "--vocab is given)");
+  sub.add_flag("--localize", o.localize,
+               "With --load-map: track against the loaded map without changing it (no keyframes, "
+               "local mapping or loop closing)");
+}
+
+std::string VocabularyFileFor(const std::string& file, const MapCliOptions& maps) {
+  if (!file.empty() || maps.load_map.empty()) return file;
+  return (std::filesystem::path(maps.load_map) / "vocabulary.voc").string();
+}
+
 ResolvedRun ResolveRun(const nlohmann::json& defaults, const nlohmann::json& from_flags,
                        const std::string& config_file, const io::Sequence& seq) {
   ResolvedRun run;
@@ -100,21 +118,25 @@ std::unique_ptr<depth::DepthSource> ResolvedRun::OpenDepth(const io::Sequence& s
 }
 
 pipeline::VocabularyChoice ResolvedRun::Vocabulary(const io::Sequence& seq,
-                                                   const sparse::OrbExtractorOptions& orb) const {
+                                                   const sparse::OrbExtractorOptions& orb,
+                                                   const MapCliOptions& maps) const {
   const nlohmann::json& v = config.at("vocabulary");
-  return pipeline::LoadOrTrainVocabulary(v.at("file").get<std::string>(), seq, first,
-                                         pipeline::CheckedEndFrame(seq, first, frames),
+  return pipeline::LoadOrTrainVocabulary(VocabularyFileFor(v.at("file").get<std::string>(), maps),
+                                         seq, first, pipeline::CheckedEndFrame(seq, first, frames),
                                          v.at("train_frames").get<size_t>(), orb);
 }
 
 int ResolvedRun::Run(const io::Sequence& seq, depth::DepthSource& source,
                      pipeline::SlamSystem& system, const std::string& out,
-                     const pipeline::StopOnSignals& stop) const {
+                     const pipeline::StopOnSignals& stop, const MapCliOptions& maps) const {
   WriteJsonFile(std::filesystem::path(out) / "config.json", config);
   pipeline::SequenceRunnerOptions options;
   options.out = out;
   options.first = first;
   options.frames = frames;
+  options.save_map = maps.save_map;
+  options.load_map = maps.load_map;
+  options.localize = maps.localize;
   pipeline::SequenceRunner runner(seq, source, options);
   const nlohmann::json summary = runner.Run(system, stop.flag());
   return summary.value("interrupted", false) ? 130 : 0;

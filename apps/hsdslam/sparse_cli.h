@@ -44,6 +44,19 @@ void ApplySparseCliOptions(const SparseCliOptions& cli, const io::Sequence& seq,
 // The stereo baseline the tracker gets: --baseline, else the sequence's (0: virtual).
 double ResolvedBaseline(const SparseCliOptions& cli, const io::Sequence& seq);
 
+// --save-map / --load-map / --localize (maps in a folder: sparse.map, surfels.map,
+// vocabulary.voc).
+struct MapCliOptions {
+  std::string save_map;
+  std::string load_map;
+  bool localize = false;
+};
+// `can_load`: the command offers --load-map and --localize (not `dense`: it cannot relocalise).
+void AddMapCliOptions(CLI::App& sub, MapCliOptions& options, bool can_load);
+// The vocabulary file of a run: `file`, else the one saved beside a loaded map (the map's BoW
+// vectors only mean something in the vocabulary they were made with).
+std::string VocabularyFileFor(const std::string& file, const MapCliOptions& maps);
+
 // A tracking command's run as configured: the effective configuration (defaults, then the
 // file, then the flags; see config_cli.h), its frame range and its depth source. The commands
 // differ only in the system they build from it.
@@ -56,14 +69,17 @@ struct ResolvedRun {
   // for --print-config, so it is checked here).
   std::unique_ptr<depth::DepthSource> OpenDepth(const io::Sequence& seq,
                                                 const std::string& out) const;
-  // The vocabulary the configuration names, or one trained on the run's first frames.
+  // The vocabulary the configuration names (else the one beside a loaded map), or one trained
+  // on the run's first frames.
   pipeline::VocabularyChoice Vocabulary(const io::Sequence& seq,
-                                        const sparse::OrbExtractorOptions& orb) const;
+                                        const sparse::OrbExtractorOptions& orb,
+                                        const MapCliOptions& maps) const;
   // Runs the frame range of `seq` through `system` into `out` (the SequenceRunner), writing
-  // the configuration to OUT/config.json first and stopping cleanly on `stop`. Returns the
-  // exit status: 0, or 130 when interrupted.
+  // the configuration to OUT/config.json first, loading and saving `maps`, and stopping
+  // cleanly on `stop`. Returns the exit status: 0, or 130 when interrupted.
   int Run(const io::Sequence& seq, depth::DepthSource& depth, pipeline::SlamSystem& system,
-          const std::string& out, const pipeline::StopOnSignals& stop) const;
+          const std::string& out, const pipeline::StopOnSignals& stop,
+          const MapCliOptions& maps) const;
 };
 
 ResolvedRun ResolveRun(const nlohmann::json& defaults, const nlohmann::json& from_flags,
