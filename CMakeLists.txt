@@ -53,9 +53,10 @@ add_subdirectory(dense)
 find_package(embree 3 REQUIRED)  # ray casting in synth/
 add_subdirectory(synth)
 add_subdirectory(pipeline)  # composes sparse and dense
+add_subdirectory(viewer)  # the run's outputs as one HTML page
 
 # Libraries the hsdslam program links; each module adds itself above the apps.
-set(HSDSLAM_APP_LIBS hsdslam::geometry hsdslam::io hsdslam::sparse hsdslam::depth hsdslam::eval hsdslam::dense hsdslam::synth hsdslam::pipeline)
+set(HSDSLAM_APP_LIBS hsdslam::geometry hsdslam::io hsdslam::sparse hsdslam::depth hsdslam::eval hsdslam::dense hsdslam::synth hsdslam::pipeline hsdslam::viewer)
 add_subdirectory(apps)
 install(TARGETS hsdslam RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 

@@ -243,10 +243,14 @@ bool RunFrames(const io::Sequence& seq, depth::DepthSource& source, SlamSystem& 
   for (size_t i = options.first; i < end; ++i) {
     if (stop != nullptr && stop->load()) return false;
     ProcessFrame(seq, source, system, i, log, frames_csv, online);
-    const int decile = static_cast<int>(10 * (i + 1 - options.first) / n);
+    const size_t done = i + 1 - options.first;
+    if (options.refresh_every > 0 && done % options.refresh_every == 0 && options.on_refresh) {
+      options.on_refresh(done);
+    }
+    const int decile = static_cast<int>(10 * done / n);
     if (options.progress && decile > last_decile) {
       last_decile = decile;
-      spdlog::info("{}%: {}/{} frames, {:.1f} s", 10 * decile, i + 1 - options.first, n,
+      spdlog::info("{}%: {}/{} frames, {:.1f} s", 10 * decile, done, n,
                    io::MsSince(t_start) / 1000.0);
     }
   }

@@ -12,6 +12,7 @@
 #include <atomic>
 #include <cstddef>
 #include <filesystem>
+#include <functional>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <optional>
@@ -73,7 +74,12 @@ struct SequenceRunnerOptions {
   size_t first = 0;
   size_t frames = 0;     // 0: to the end of the sequence
   bool progress = true;  // a progress line on stderr every 10 %
-  void Check() const;    // throws std::invalid_argument
+  // Called after every `refresh_every` frames (0: never) with the number done, e.g. to rewrite a
+  // viewer page from the files written so far; not called at the end (the caller has the
+  // summary then).
+  size_t refresh_every = 0;
+  std::function<void(size_t frames_done)> on_refresh;
+  void Check() const;  // throws std::invalid_argument
 };
 
 // The frame range [first, end) of `seq`; throws for an empty sequence or `first` past its end.

@@ -227,6 +227,24 @@ TEST(SequenceRunner, AStopRequestFinishesTheFrameAndWritesEveryOutput) {
   EXPECT_TRUE(ReadJson(out / "summary.json")["interrupted"].get<bool>());
 }
 
+TEST(SequenceRunner, CallsTheRefreshHookEveryNFramesWithTheRowsWritten) {
+  const fs::path out = testing::TempDir("out");
+  FakeSequence seq(10, {});
+  FaultyDepth depth;
+  FakeSystem system;
+  SequenceRunnerOptions options = Options(out);
+  options.refresh_every = 4;
+  std::vector<size_t> calls;
+  std::vector<size_t> rows;  // frames.csv rows (header included) seen by each call
+  options.on_refresh = [&](size_t done) {
+    calls.push_back(done);
+    rows.push_back(Lines(out / "frames.csv").size());
+  };
+  SequenceRunner(seq, depth, options).Run(system);
+  EXPECT_EQ(calls, (std::vector<size_t>{4, 8}));
+  EXPECT_EQ(rows, (std::vector<size_t>{5, 9}));
+}
+
 TEST(SequenceRunner, RejectsABadRange) {
   const fs::path out = testing::TempDir("out");
   FakeSequence seq(5, {});

@@ -15,6 +15,7 @@ PACKAGES=(
   libnanoflann-dev
   libgtest-dev libgmock-dev
   libbenchmark-dev
+  chromium  # the viewer's browser test (headless, WebGL through SwiftShader)
 )
 
 missing=()

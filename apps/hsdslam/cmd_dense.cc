@@ -9,6 +9,7 @@
 #include "apps/hsdslam/config_cli.h"
 #include "apps/hsdslam/depth_cli.h"
 #include "apps/hsdslam/sparse_cli.h"
+#include "apps/hsdslam/viewer_cli.h"
 #include "dense/dense_slam.h"
 #include "io/sequence.h"
 #include "io/undistorted_sequence.h"
@@ -23,6 +24,7 @@ namespace {
 struct DenseArgs {
   std::string sequence;
   std::string out;
+  ViewerCliOptions viewer;
   DepthCliOptions depth;
   size_t frames = 0;  // 0 = all
   size_t first = 0;
@@ -89,7 +91,7 @@ int RunDense(const DenseArgs& args, const DenseArgs& defaults) {
   dense::ApplyDepthNoise(source->Noise(*seq), &options);
   pipeline::DenseSystem system(seq->Camera(), options,
                                {.enabled = config.at("render").get<bool>()});
-  return RunSequence(*seq, *source, system, first, frames, args.out, config, stop);
+  return RunSequence(*seq, *source, system, first, frames, args.out, config, stop, args.viewer);
 }
 
 }  // namespace
@@ -103,6 +105,7 @@ void AddDenseCommand(CLI::App& app) {
   sub->add_option("SEQUENCE", args->sequence, "Sequence folder (7-Scenes, TUM RGB-D, KITTI, ...)")
       ->required();
   sub->add_option("--out", args->out, "Output folder (not needed with --print-config)");
+  AddViewerCliOptions(*sub, args->viewer);
   AddDepthOptions(*sub, args->depth);
   sub->add_option("--frames", args->frames, "Number of frames to process (0 = all)")
       ->capture_default_str();

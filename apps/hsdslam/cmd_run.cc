@@ -10,6 +10,7 @@
 #include "apps/hsdslam/config_cli.h"
 #include "apps/hsdslam/depth_cli.h"
 #include "apps/hsdslam/sparse_cli.h"
+#include "apps/hsdslam/viewer_cli.h"
 #include "io/sequence.h"
 #include "io/undistorted_sequence.h"
 #include "pipeline/hybrid_slam.h"
@@ -25,6 +26,7 @@ namespace {
 struct RunArgs {
   std::string sequence;
   std::string out;
+  ViewerCliOptions viewer;
   float max_depth = dense::DenseSlamOptions{}.prediction_max_depth;
   float icp_max_rms = dense::TrackerOptions{}.max_icp_rms_sigma;
   std::string mode = pipeline::HybridModeName(pipeline::HybridSlamOptions{}.mode);
@@ -97,7 +99,8 @@ int RunHybrid(const RunArgs& args, const RunArgs& defaults) {
       options.sparse.orb);
   pipeline::HybridSystem system(*seq, config.at("baseline").get<double>(), std::move(vocab),
                                 options, {.enabled = config.at("render").get<bool>()});
-  return RunSequence(*seq, *depth_source, system, first, frames, args.out, config, stop);
+  return RunSequence(*seq, *depth_source, system, first, frames, args.out, config, stop,
+                     args.viewer);
 }
 
 }  // namespace
@@ -112,6 +115,7 @@ void AddRunCommand(CLI::App& app) {
   sub->add_option("SEQUENCE", args->sequence, "Sequence folder (KITTI, 7-Scenes, TUM RGB-D, ...)")
       ->required();
   sub->add_option("--out", args->out, "Output folder (not needed with --print-config)");
+  AddViewerCliOptions(*sub, args->viewer);
   AddDepthOptions(*sub, args->depth);
   AddSparseCliOptions(*sub, args->sparse);
   sub->add_option("--depth-cutoff", args->max_depth, "Fuse and track only depth up to this (m)")

@@ -9,6 +9,7 @@
 #include "apps/hsdslam/config_cli.h"
 #include "apps/hsdslam/depth_cli.h"
 #include "apps/hsdslam/sparse_cli.h"
+#include "apps/hsdslam/viewer_cli.h"
 #include "io/sequence.h"
 #include "pipeline/options_json.h"
 #include "pipeline/sequence_runner.h"
@@ -23,6 +24,7 @@ namespace {
 struct SparseArgs {
   std::string sequence;
   std::string out;
+  ViewerCliOptions viewer;
   SparseCliOptions sparse;
   DepthCliOptions depth;
   ConfigCli config;
@@ -69,7 +71,8 @@ int RunSparse(const SparseArgs& args, const SparseArgs& defaults) {
                                       vocab_config.at("train_frames").get<size_t>(), options.orb);
   pipeline::SparseSystem system(seq->Camera(), config.at("baseline").get<double>(),
                                 std::move(vocab), options);
-  return RunSequence(*seq, *depth_source, system, first, frames, args.out, config, stop);
+  return RunSequence(*seq, *depth_source, system, first, frames, args.out, config, stop,
+                     args.viewer);
 }
 
 }  // namespace
@@ -83,6 +86,7 @@ void AddSparseCommand(CLI::App& app) {
   sub->add_option("sequence", args->sequence, "Dataset folder (KITTI, TUM RGB-D, 7-Scenes, ...)")
       ->required();
   sub->add_option("--out", args->out, "Output folder (not needed with --print-config)");
+  AddViewerCliOptions(*sub, args->viewer);
   AddSparseCliOptions(*sub, args->sparse);
   AddDepthOptions(*sub, args->depth);
   AddConfigOptions(*sub, args->config);

@@ -80,14 +80,16 @@ double ResolvedBaseline(const SparseCliOptions& cli, const io::Sequence& seq) {
 
 int RunSequence(const io::Sequence& seq, depth::DepthSource& depth, pipeline::SlamSystem& system,
                 size_t first, size_t frames, const std::string& out, const nlohmann::json& config,
-                const pipeline::StopOnSignals& stop) {
+                const pipeline::StopOnSignals& stop, const ViewerCliOptions& viewer) {
   WriteJsonFile(std::filesystem::path(out) / "config.json", config);
   pipeline::SequenceRunnerOptions options;
   options.out = out;
   options.first = first;
   options.frames = frames;
+  ApplyViewerCliOptions(viewer, seq, &options);
   pipeline::SequenceRunner runner(seq, depth, options);
   const nlohmann::json summary = runner.Run(system, stop.flag());
+  WriteRunViewer(viewer, seq, out);
   return summary.value("interrupted", false) ? 130 : 0;
 }
 

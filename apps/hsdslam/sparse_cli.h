@@ -6,6 +6,7 @@
 #include <nlohmann/json.hpp>
 #include <string>
 
+#include "apps/hsdslam/viewer_cli.h"
 #include "depth/depth_source.h"
 #include "geometry/pinhole_camera.h"
 #include "io/sequence.h"
@@ -47,10 +48,11 @@ double ResolvedBaseline(const SparseCliOptions& cli, const io::Sequence& seq);
 // Runs frames [first, first + frames) (frames 0: to the end) of `seq` through `system` into `out`
 // (the SequenceRunner), stopping cleanly on `stop`. Returns the exit status: 0, or 130 when
 // interrupted.
-// `config` (the effective configuration) is written to OUT/config.json first.
+// `config` (the effective configuration) is written to OUT/config.json first; OUT/viewer.html
+// (`viewer`) last.
 int RunSequence(const io::Sequence& seq, depth::DepthSource& depth, pipeline::SlamSystem& system,
                 size_t first, size_t frames, const std::string& out, const nlohmann::json& config,
-                const pipeline::StopOnSignals& stop);
+                const pipeline::StopOnSignals& stop, const ViewerCliOptions& viewer);
 
 // The frame range of a configuration ("first", "frames"), checked against the sequence.
 void ReadRange(const nlohmann::json& config, const io::Sequence& seq, size_t* first,
