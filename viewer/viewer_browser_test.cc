@@ -40,13 +40,13 @@ std::optional<fs::path> FindChromium() {
   return std::nullopt;
 }
 
-struct Run {
+struct ChromiumRun {
   int code = -1;
   std::string output;
 };
 
-Run RunCommand(const std::string& cmd) {
-  Run r;
+ChromiumRun RunCommand(const std::string& cmd) {
+  ChromiumRun r;
   FILE* pipe = popen((cmd + " 2>/dev/null").c_str(), "r");
   if (pipe == nullptr) return r;
   std::array<char, 4096> buf{};
@@ -99,7 +99,7 @@ class ViewerBrowser : public ::testing::Test {
 };
 
 TEST_F(ViewerBrowser, LoadsWithoutErrorsAndDrawsTheDecimatedMap) {
-  const Run r = RunCommand(Chromium(chromium_, dir_ / "profile", "--dump-dom", url_));
+  const ChromiumRun r = RunCommand(Chromium(chromium_, dir_ / "profile", "--dump-dom", url_));
   ASSERT_EQ(r.code, 0) << "chromium failed: " << r.output.substr(0, 2000);
   const std::string state = Attribute(r.output, "data-state");
   std::smatch text;
@@ -118,7 +118,7 @@ TEST_F(ViewerBrowser, LoadsWithoutErrorsAndDrawsTheDecimatedMap) {
 // (+z points up the screen), on the dark background; its colour is the map's own.
 TEST_F(ViewerBrowser, TopViewScreenshotShowsThePlaneWhereExpected) {
   const fs::path png = dir_ / "shot.png";
-  const Run r = RunCommand(
+  const ChromiumRun r = RunCommand(
       Chromium(chromium_, dir_ / "profile", "--screenshot='" + png.string() + "'", url_ + "#top"));
   ASSERT_EQ(r.code, 0) << "chromium failed: " << r.output.substr(0, 2000);
   const cv::Mat shot = cv::imread(png.string(), cv::IMREAD_COLOR);

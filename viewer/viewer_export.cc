@@ -7,6 +7,7 @@
 #include <cstring>
 #include <fstream>
 #include <map>
+#include <memory>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <sstream>
@@ -254,22 +255,39 @@ void ReadSequencePart(const fs::path& root, const ViewerSources& sources,
   if (sources.images) ReadThumbnails(*seq, options, data);
 }
 
-void ReadMapPart(const fs::path& out_dir, const ViewerSources& sources,
-                 const ViewerOptions& options, ViewerData* data) {
+void ReadMapPart(const fs::path& out_dir, const fs::path& reference, const ViewerOptions& options,
+                 ViewerData* data) {
   const fs::path file = out_dir / "map.ply";
   if (!fs::exists(file)) return;
   const io::PointCloud full = io::ReadPly(file);
   data->map_points_total = full.size();
   data->map = SelectPoints(full, DecimationIndices(full.size(), options.max_points));
-  if (sources.reference.empty() || data->map.size() == 0) return;
-  const io::PointCloud ref = io::ReadPly(sources.reference);
-  if (ref.size() == 0) throw io::IoError(sources.reference, "the reference has no points");
-  std::vector<geometry::Vec3> queries, reference;
+  if (reference.empty() || data->map.size() == 0) return;
+  const io::PointCloud ref = io::ReadPly(reference);
+  if (ref.size() == 0) throw io::IoError(reference, "the reference has no points");
+  std::vector<geometry::Vec3> queries, targets;
   for (const auto& p : data->map.points) queries.push_back(p.cast<double>());
-  for (const auto& p : ref.points) reference.push_back(p.cast<double>());
-  for (double d : eval::NearestNeighborDistances(queries, reference)) {
+  for (const auto& p : ref.points) targets.push_back(p.cast<double>());
+  for (double d : eval::NearestNeighborDistances(queries, targets)) {
     data->error.push_back(static_cast<float>(d));
   }
+}
+
+// The run's input: the given one, else the one summary.json names (empty: none).
+fs::path SequenceOf(const ViewerSources& sources, const nlohmann::json& info) {
+  if (!sources.sequence.empty()) return sources.sequence;
+  if (info.is_object() && info.contains("sequence") && info["sequence"].is_string()) {
+    return info["sequence"].get<std::string>();
+  }
+  return {};
+}
+
+// The reference surface: the given one, else the sequence's surface.ply when asked for and there.
+fs::path ReferenceOf(const ViewerSources& sources, const fs::path& sequence) {
+  if (!sources.reference.empty() || !sources.sequence_reference || sequence.empty()) {
+    return sources.reference;
+  }
+  return fs::exists(sequence / "surface.ply") ? sequence / "surface.ply" : fs::path();
 }
 
 }  // namespace
@@ -283,15 +301,12 @@ ViewerData LoadRunOutputs(const fs::path& out_dir, const ViewerSources& sources,
   std::ifstream summary_file(out_dir / "summary.json");
   if (summary_file) data.info = nlohmann::json::parse(summary_file, nullptr, false);
   if (data.info.is_discarded()) throw io::IoError(out_dir / "summary.json", "not valid JSON");
-  ReadMapPart(out_dir, sources, options, &data);
+  const fs::path sequence = SequenceOf(sources, data.info);
+  ReadMapPart(out_dir, ReferenceOf(sources, sequence), options, &data);
   ReadTrajectoryPart(out_dir, ReadFrameTable(out_dir / "frames.csv"), &data);
   ReadLoops(out_dir / "loops.csv", &data);
   if (!sources.gt.empty()) {
     data.gt = AlignedGroundTruth(io::ReadTrajectory(sources.gt), data.estimate);
-  }
-  fs::path sequence = sources.sequence;
-  if (sequence.empty() && data.info.is_object() && data.info.contains("sequence")) {
-    sequence = data.info["sequence"].get<std::string>();
   }
   if (!sequence.empty()) ReadSequencePart(sequence, sources, options, &data);
   return data;

@@ -10,6 +10,7 @@
 #include <optional>
 #include <string>
 #include <string_view>
+#include <utility>
 #include <vector>
 
 #include "geometry/pinhole_camera.h"
@@ -33,6 +34,7 @@ struct ViewerOptions {
 // Where the page's data comes from besides OUT_DIR itself.
 struct ViewerSources {
   std::filesystem::path reference;  // a reference surface (PLY) for the error colouring; optional
+  bool sequence_reference = true;   // without `reference`: the sequence's surface.ply, if any
   std::filesystem::path gt;         // ground truth (TUM or KITTI); else the sequence's own
   std::filesystem::path sequence;   // the run's input; empty: the one summary.json names
   bool images = true;               // camera thumbnails from the sequence

@@ -17,17 +17,20 @@ struct ViewArgs {
   std::string ref;
   std::string gt;
   bool no_images = false;
+  bool no_ref = false;
   viewer::ViewerOptions options;
 };
 
 int RunView(const ViewArgs& args) {
   args.options.Check();
-  const std::filesystem::path file =
-      args.out.empty() ? std::filesystem::path(args.dir) / "viewer.html" : args.out;
+  const std::filesystem::path file = args.out.empty()
+                                         ? std::filesystem::path(args.dir) / "viewer.html"
+                                         : std::filesystem::path(args.out);
   viewer::ViewerSources sources;
   sources.reference = args.ref;
   sources.gt = args.gt;
   sources.images = !args.no_images;
+  sources.sequence_reference = !args.no_ref;
   const size_t bytes = viewer::WriteViewer(args.dir, file, sources, args.options);
   std::cout << "wrote " << file.string() << " (" << bytes / 1024 << " KiB)\n";
   return 0;
@@ -45,9 +48,11 @@ void AddViewCommand(CLI::App& app) {
       ->required()
       ->check(CLI::ExistingDirectory);
   sub->add_option("--out", args->out, "The page to write (default OUT_DIR/viewer.html)");
-  sub->add_option("--ref", args->ref,
-                  "Reference surface (PLY, e.g. a render's surface.ply): colour the map by the "
-                  "distance of each point to its nearest reference point")
+  sub->add_option(
+         "--ref", args->ref,
+         "Reference surface (PLY, e.g. a render's surface.ply): colour the map by the "
+         "distance of each point to its nearest reference point; default: the run's sequence's "
+         "surface.ply when it has one (rendered drives do)")
       ->check(CLI::ExistingFile);
   sub->add_option("--gt", args->gt,
                   "Ground truth (TUM or KITTI), aligned onto the estimate (SE3); default: the "
@@ -65,6 +70,7 @@ void AddViewCommand(CLI::App& app) {
       ->check(CLI::Range(16, 4096))
       ->capture_default_str();
   sub->add_flag("--no-images", args->no_images, "No camera thumbnails");
+  sub->add_flag("--no-ref", args->no_ref, "No error colouring from the sequence's surface.ply");
   sub->footer(
       "Limits: maps above --max-points are decimated by stride; thumbnails stop at 8 MB of JPEG.\n"
       "Examples:\n"

@@ -10,17 +10,16 @@ namespace hsdslam::app {
 
 namespace {
 
-// The page from OUT's files; `final` adds the camera images and the reference surface (a
+// The page from OUT's files; `at_end` adds the camera images and the reference surface (a
 // render's surface.ply beside its frames), left out of the cheap refreshes during a run.
-void WritePage(const io::Sequence& seq, const std::filesystem::path& out, bool final) {
+void WritePage(const io::Sequence& seq, const std::filesystem::path& out, bool at_end) {
   viewer::ViewerSources sources;
   sources.sequence = seq.Root();
-  sources.images = final;
-  const std::filesystem::path surface = seq.Root() / "surface.ply";
-  if (final && std::filesystem::exists(surface)) sources.reference = surface;
+  sources.images = at_end;
+  sources.sequence_reference = at_end;
   try {
     const size_t bytes = viewer::WriteViewer(out, out / "viewer.html", sources, {});
-    if (final) spdlog::info("wrote {} ({} KiB)", (out / "viewer.html").string(), bytes / 1024);
+    if (at_end) spdlog::info("wrote {} ({} KiB)", (out / "viewer.html").string(), bytes / 1024);
   } catch (const std::exception& e) {
     spdlog::warn("viewer.html not written: {}", e.what());
   }
