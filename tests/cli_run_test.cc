@@ -40,7 +40,7 @@ TEST(CliRun, WritesTheTrajectoryMapAndSummaryOfARenderedDrive) {
   ASSERT_EQ(r.code, 0) << r.output;
   for (const char* f :
        {"trajectory.tum", "trajectory.kitti", "sparse_trajectory.tum", "map.ply", "loops.csv",
-        "frames.csv", "trajectory_online.tum", "summary.json", "render_final.png"}) {
+        "frames.csv", "trajectory_online.tum", "summary.json", "render_final.png", "viewer.html"}) {
     EXPECT_TRUE(std::filesystem::exists(dir / "out" / f)) << f;
   }
   EXPECT_EQ(CountLines(dir / "out" / "trajectory.kitti"), static_cast<size_t>(frames));
@@ -58,9 +58,15 @@ TEST(CliRun, WritesTheTrajectoryMapAndSummaryOfARenderedDrive) {
   EXPECT_GT(s["pose_reason"].value("refined", 0), frames / 2);
 
   // Mode O fuses at the sparse poses and says so; mode sparse writes an empty map.
-  r = RunHsdslam("run " + Quote(dir / "seq") + " --depth gt --mode O --no-render --out " +
-                 Quote(dir / "o"));
+  r = RunHsdslam("run " + Quote(dir / "seq") +
+                 " --depth gt --mode O --no-render --no-viewer --out " + Quote(dir / "o"));
   ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_FALSE(std::filesystem::exists(dir / "o" / "viewer.html"));
+  // `hsdslam view` writes it afterwards; a missing folder is an error.
+  r = RunHsdslam("view " + Quote(dir / "o") + " --out " + Quote(dir / "o.html"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_GT(std::filesystem::file_size(dir / "o.html"), 500'000u);  // three.js alone is ~690 KB
+  EXPECT_NE(RunHsdslam("view " + Quote(dir / "missing")).code, 0);
   const nlohmann::json o = ReadJson(dir / "o" / "summary.json");
   EXPECT_EQ(o["mode"].get<std::string>(), "O");
   EXPECT_EQ(o["pose_source"].value("dense", 0), 0);
