@@ -37,8 +37,8 @@ std::vector<size_t> DecimationIndices(size_t n, size_t max_points) {
   std::vector<size_t> indices;
   const size_t kept = std::min(n, max_points);
   indices.reserve(kept);
-  // i * n / kept, in 128-bit-free arithmetic: n and kept stay far below 2^32 in practice, but
-  // long double keeps the product exact enough for any size_t the reader can hold.
+  // floor(i * n / kept): strictly increasing, first 0, last below n. long double holds the
+  // product exactly for any point count a PLY file of this size can carry.
   for (size_t i = 0; i < kept; ++i) {
     indices.push_back(static_cast<size_t>(static_cast<long double>(i) * n / kept));
   }
@@ -109,6 +109,16 @@ size_t Column(const std::vector<std::string>& header, const std::string& name,
   return static_cast<size_t>(it - header.begin());
 }
 
+double ParseStamp(const std::string& s, const fs::path& file, size_t line) {
+  try {
+    size_t used = 0;
+    const double v = std::stod(s, &used);
+    if (used == s.size() && std::isfinite(v)) return v;
+  } catch (const std::exception&) {
+  }
+  throw io::IoError(file, line, "expected a timestamp, got '" + s + "'");
+}
+
 size_t ParseIndex(const std::string& s, const fs::path& file, size_t line) {
   try {
     size_t used = 0;
@@ -136,7 +146,7 @@ FrameTable ReadFrameTable(const fs::path& file) {
     const auto& row = rows[r];
     if (row.size() < rows[0].size()) throw io::IoError(file, r + 1, "too few fields");
     const size_t frame = ParseIndex(row[c_frame], file, r + 1);
-    table.frame_at[std::stod(row[c_stamp])] = frame;
+    table.frame_at[ParseStamp(row[c_stamp], file, r + 1)] = frame;
     if (kf != rows[0].end() && row[static_cast<size_t>(kf - rows[0].begin())] == "1") {
       table.keyframes.push_back(frame);
     }

@@ -121,6 +121,9 @@ TEST(ViewerExport, EmptyOrMissingOutputsGiveAnEmptyPageOrAClearError) {
   EXPECT_TRUE(d.estimate.empty());
   EXPECT_NO_THROW(RenderViewerHtml(d));
   EXPECT_THROW(LoadRunOutputs(dir / "absent", {}, {}), io::IoError);
+  std::ofstream(dir / "frames.csv") << "frame,timestamp\n0,zero\n";
+  EXPECT_THROW(LoadRunOutputs(dir, {}, {}), io::IoError);
+  std::ofstream(dir / "frames.csv") << "frame,timestamp\n0,0.0\n";
   std::ofstream(dir / "map.ply") << "not a ply file\n";
   EXPECT_THROW(LoadRunOutputs(dir, {}, {}), io::IoError);
 }
