@@ -12,6 +12,7 @@
 #include <atomic>
 #include <cstddef>
 #include <filesystem>
+#include <functional>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <optional>
@@ -86,7 +87,12 @@ struct SequenceRunnerOptions {
   std::filesystem::path save_map;  // folder the maps are saved to at the end (empty: none)
   std::filesystem::path load_map;  // folder of maps to continue from (empty: a new map)
   bool localize = false;           // track against the loaded map without changing it
-  void Check() const;              // throws std::invalid_argument
+  // Called after every `refresh_every` frames (0: never) with the number done, e.g. to rewrite a
+  // viewer page from the files written so far; not called at the end (the caller has the
+  // summary then).
+  size_t refresh_every = 0;
+  std::function<void(size_t frames_done)> on_refresh;
+  void Check() const;  // throws std::invalid_argument
 };
 
 // The frame range [first, end) of `seq`; throws for an empty sequence or `first` past its end.

@@ -10,6 +10,7 @@
 #include "apps/hsdslam/config_cli.h"
 #include "apps/hsdslam/depth_cli.h"
 #include "apps/hsdslam/sparse_cli.h"
+#include "apps/hsdslam/viewer_cli.h"
 #include "io/sequence.h"
 #include "io/undistorted_sequence.h"
 #include "pipeline/hybrid_slam.h"
@@ -25,6 +26,7 @@ namespace {
 struct RunArgs {
   std::string sequence;
   std::string out;
+  ViewerCliOptions viewer;
   float max_depth = dense::DenseSlamOptions{}.prediction_max_depth;
   float icp_max_rms = dense::TrackerOptions{}.max_icp_rms_sigma;
   std::string mode = pipeline::HybridModeName(pipeline::HybridSlamOptions{}.mode);
@@ -89,7 +91,7 @@ int RunHybrid(const RunArgs& args, const RunArgs& defaults) {
   pipeline::HybridSystem system(*seq, run.config.at("baseline").get<double>(),
                                 run.Vocabulary(*seq, options.sparse.orb, args.maps), options,
                                 {.enabled = run.config.at("render").get<bool>()});
-  return run.Run(*seq, *depth_source, system, args.out, stop, args.maps);
+  return run.Run(*seq, *depth_source, system, args.out, stop, args.maps, args.viewer);
 }
 
 }  // namespace
@@ -104,6 +106,7 @@ void AddRunCommand(CLI::App& app) {
   sub->add_option("SEQUENCE", args->sequence, "Sequence folder (KITTI, 7-Scenes, TUM RGB-D, ...)")
       ->required();
   sub->add_option("--out", args->out, "Output folder (not needed with --print-config)");
+  AddViewerCliOptions(*sub, args->viewer);
   AddDepthOptions(*sub, args->depth);
   AddSparseCliOptions(*sub, args->sparse);
   sub->add_option("--depth-cutoff", args->max_depth, "Fuse and track only depth up to this (m)")

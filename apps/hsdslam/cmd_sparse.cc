@@ -9,6 +9,7 @@
 #include "apps/hsdslam/config_cli.h"
 #include "apps/hsdslam/depth_cli.h"
 #include "apps/hsdslam/sparse_cli.h"
+#include "apps/hsdslam/viewer_cli.h"
 #include "io/sequence.h"
 #include "pipeline/options_json.h"
 #include "pipeline/sequence_runner.h"
@@ -23,6 +24,7 @@ namespace {
 struct SparseArgs {
   std::string sequence;
   std::string out;
+  ViewerCliOptions viewer;
   SparseCliOptions sparse;
   DepthCliOptions depth;
   ConfigCli config;
@@ -58,7 +60,7 @@ int RunSparse(const SparseArgs& args, const SparseArgs& defaults) {
   const std::unique_ptr<depth::DepthSource> depth_source = run.OpenDepth(*seq, args.out);
   pipeline::SparseSystem system(seq->Camera(), run.config.at("baseline").get<double>(),
                                 run.Vocabulary(*seq, options.orb, args.maps), options);
-  return run.Run(*seq, *depth_source, system, args.out, stop, args.maps);
+  return run.Run(*seq, *depth_source, system, args.out, stop, args.maps, args.viewer);
 }
 
 }  // namespace
@@ -72,6 +74,7 @@ void AddSparseCommand(CLI::App& app) {
   sub->add_option("sequence", args->sequence, "Dataset folder (KITTI, TUM RGB-D, 7-Scenes, ...)")
       ->required();
   sub->add_option("--out", args->out, "Output folder (not needed with --print-config)");
+  AddViewerCliOptions(*sub, args->viewer);
   AddSparseCliOptions(*sub, args->sparse);
   AddDepthOptions(*sub, args->depth);
   AddConfigOptions(*sub, args->config);

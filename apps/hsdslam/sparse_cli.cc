@@ -128,7 +128,8 @@ pipeline::VocabularyChoice ResolvedRun::Vocabulary(const io::Sequence& seq,
 
 int ResolvedRun::Run(const io::Sequence& seq, depth::DepthSource& source,
                      pipeline::SlamSystem& system, const std::string& out,
-                     const pipeline::StopOnSignals& stop, const MapCliOptions& maps) const {
+                     const pipeline::StopOnSignals& stop, const MapCliOptions& maps,
+                     const ViewerCliOptions& viewer) const {
   WriteJsonFile(std::filesystem::path(out) / "config.json", config);
   pipeline::SequenceRunnerOptions options;
   options.out = out;
@@ -137,8 +138,10 @@ int ResolvedRun::Run(const io::Sequence& seq, depth::DepthSource& source,
   options.save_map = maps.save_map;
   options.load_map = maps.load_map;
   options.localize = maps.localize;
+  ApplyViewerCliOptions(viewer, seq, &options);
   pipeline::SequenceRunner runner(seq, source, options);
   const nlohmann::json summary = runner.Run(system, stop.flag());
+  WriteRunViewer(viewer, seq, out);
   return summary.value("interrupted", false) ? 130 : 0;
 }
 

@@ -6,6 +6,7 @@
 #include <nlohmann/json.hpp>
 #include <string>
 
+#include "apps/hsdslam/viewer_cli.h"
 #include "depth/depth_source.h"
 #include "geometry/pinhole_camera.h"
 #include "io/sequence.h"
@@ -75,11 +76,12 @@ struct ResolvedRun {
                                         const sparse::OrbExtractorOptions& orb,
                                         const MapCliOptions& maps) const;
   // Runs the frame range of `seq` through `system` into `out` (the SequenceRunner), writing
-  // the configuration to OUT/config.json first, loading and saving `maps`, and stopping
-  // cleanly on `stop`. Returns the exit status: 0, or 130 when interrupted.
+  // the configuration to OUT/config.json first, loading and saving `maps`, OUT/viewer.html
+  // (`viewer`) last, and stopping cleanly on `stop`. Returns the exit status: 0, or 130 when
+  // interrupted.
   int Run(const io::Sequence& seq, depth::DepthSource& depth, pipeline::SlamSystem& system,
-          const std::string& out, const pipeline::StopOnSignals& stop,
-          const MapCliOptions& maps) const;
+          const std::string& out, const pipeline::StopOnSignals& stop, const MapCliOptions& maps,
+          const ViewerCliOptions& viewer) const;
 };
 
 ResolvedRun ResolveRun(const nlohmann::json& defaults, const nlohmann::json& from_flags,
