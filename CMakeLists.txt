@@ -14,6 +14,9 @@ option(HSDSLAM_SANITIZE "Build with AddressSanitizer + UndefinedBehaviorSanitize
 option(HSDSLAM_TSAN "Build with ThreadSanitizer (not together with HSDSLAM_SANITIZE)" OFF)
 option(HSDSLAM_BUILD_TESTS "Build the tests" ON)
 option(HSDSLAM_BUILD_BENCHMARKS "Build the Google benchmarks" ON)
+# train/ (hsdslam train-depth, ONNX export) needs libtorch and libonnx. AUTO: on when both are
+# found, off in sanitizer builds (libtorch is not built with them, and its TUs are slow to build).
+set(HSDSLAM_WITH_TORCH AUTO CACHE STRING "Build train/ with libtorch + libonnx: AUTO, ON or OFF")
 
 include(cmake/HsdslamHelpers.cmake)
 
@@ -53,9 +56,16 @@ add_subdirectory(dense)
 find_package(embree 3 REQUIRED)  # ray casting in synth/
 add_subdirectory(synth)
 add_subdirectory(pipeline)  # composes sparse and dense
+include(cmake/HsdslamTorch.cmake)  # sets HSDSLAM_HAVE_TORCH
+if(HSDSLAM_HAVE_TORCH)
+  add_subdirectory(train)
+endif()
 
 # Libraries the hsdslam program links; each module adds itself above the apps.
 set(HSDSLAM_APP_LIBS hsdslam::geometry hsdslam::io hsdslam::sparse hsdslam::depth hsdslam::eval hsdslam::dense hsdslam::synth hsdslam::pipeline)
+if(HSDSLAM_HAVE_TORCH)
+  list(APPEND HSDSLAM_APP_LIBS hsdslam::train)
+endif()
 add_subdirectory(apps)
 install(TARGETS hsdslam RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 

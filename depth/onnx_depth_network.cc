@@ -1,15 +1,21 @@
 #include "depth/onnx_depth_network.h"
 
+#include <spdlog/spdlog.h>
+
 #include <algorithm>
 #include <cmath>
+#include <fstream>
 #include <limits>
+#include <opencv2/imgproc.hpp>
+#include <sstream>
 #include <stdexcept>
 #include <utility>
 
-#include <opencv2/imgproc.hpp>
-#include <spdlog/spdlog.h>
-
 #include "io/error.h"
+
+#if HSDSLAM_DEPTH_ONNX_METADATA
+#include <onnx/onnx_pb.h>
+#endif
 
 namespace hsdslam::depth {
 namespace {
@@ -44,7 +50,8 @@ std::pair<int, int> ParseBackendTarget(const std::string& backend, const std::st
   if (!available) {
     throw std::invalid_argument("dnn backend/target " + backend + "/" + target +
                                 " is not available in this OpenCV build; available (backend,"
-                                "target) ids:" + list);
+                                "target) ids:" +
+                                list);
   }
   return {b, t};
 }
@@ -82,7 +89,8 @@ void OnnxDepthOptions::Check() const {
   if (input_height % size_multiple != 0 || input_width % size_multiple != 0) {
     throw std::invalid_argument("onnx: input size " + std::to_string(input_height) + "x" +
                                 std::to_string(input_width) + " must be a multiple of " +
-                                std::to_string(size_multiple) + " for " + model.filename().string());
+                                std::to_string(size_multiple) + " for " +
+                                model.filename().string());
   }
   if (!(pixel_scale > 0) || !std::isfinite(pixel_scale)) {
     throw std::invalid_argument("onnx: pixel_scale must be finite and > 0");
@@ -102,12 +110,85 @@ void OnnxDepthOptions::Check() const {
   ParseBackendTarget(backend, target);
 }
 
+bool CanReadOnnxMetadata() { return HSDSLAM_DEPTH_ONNX_METADATA != 0; }
+
+std::map<std::string, std::string> ReadOnnxMetadata(const std::filesystem::path& model) {
+  std::map<std::string, std::string> out;
+#if HSDSLAM_DEPTH_ONNX_METADATA
+  std::ifstream in(model, std::ios::binary);
+  if (!in) throw io::IoError(model, "cannot open the model file");
+  onnx::ModelProto proto;
+  if (!proto.ParseFromIstream(&in)) throw io::IoError(model, "not a readable ONNX model");
+  for (const auto& p : proto.metadata_props()) out[p.key()] = p.value();
+#else
+  (void)model;
+#endif
+  return out;
+}
+
+void ApplyOnnxMetadata(const std::map<std::string, std::string>& metadata,
+                       const std::filesystem::path& model, OnnxDepthOptions& o) {
+  auto get = [&](const std::string& key) -> const std::string* {
+    const auto it = metadata.find("hsdslam." + key);
+    return it == metadata.end() ? nullptr : &it->second;
+  };
+  auto number = [&](const std::string& key, const std::string& text) {
+    try {
+      size_t used = 0;
+      const double v = std::stod(text, &used);
+      if (used == text.size()) return v;
+    } catch (const std::exception&) {
+    }
+    throw std::invalid_argument(model.string() + ": metadata hsdslam." + key + " = '" + text +
+                                "' is not a number");
+  };
+  auto triple = [&](const std::string& key, std::array<double, 3>& v) {
+    if (const std::string* t = get(key)) {
+      std::stringstream ss(*t);
+      std::string item;
+      for (int c = 0; c < 3; ++c) {
+        if (!std::getline(ss, item, ',')) {
+          throw std::invalid_argument(model.string() + ": metadata hsdslam." + key +
+                                      " needs 3 comma-separated values");
+        }
+        v[c] = number(key, item);
+      }
+    }
+  };
+  if (const auto* t = get("input_height"))
+    o.input_height = static_cast<int>(number("input_height", *t));
+  if (const auto* t = get("input_width"))
+    o.input_width = static_cast<int>(number("input_width", *t));
+  if (const auto* t = get("size_multiple"))
+    o.size_multiple = static_cast<int>(number("size_multiple", *t));
+  if (const auto* t = get("pixel_scale")) o.pixel_scale = number("pixel_scale", *t);
+  if (const auto* t = get("min_depth")) o.min_depth = number("min_depth", *t);
+  if (const auto* t = get("max_depth")) o.max_depth = number("max_depth", *t);
+  triple("mean", o.mean);
+  triple("std", o.stddev);
+  try {
+    if (const auto* t = get("resize")) o.resize = ParseResizePolicy(*t);
+    if (const auto* t = get("channels")) o.channels = ParseChannelOrder(*t);
+    if (const auto* t = get("output")) o.output = ParseOutputKind(*t);
+  } catch (const std::invalid_argument& e) {
+    throw std::invalid_argument(model.string() + ": metadata: " + e.what());
+  }
+  if (const auto* t = get("metric")) o.metric = *t == "true";
+}
+
 OnnxDepthOptions DefaultOnnxOptions(const std::filesystem::path& model) {
   OnnxDepthOptions o;
   o.model = model;
   const std::string name = model.filename().string();
   if (name.find("fastdepth") != std::string::npos) o.size_multiple = 32;
   if (name.find("pydnet") != std::string::npos) o.size_multiple = 64;
+  // A missing or unreadable file is reported when the network is built, with its own message.
+  if (std::filesystem::is_regular_file(model)) {
+    try {
+      ApplyOnnxMetadata(ReadOnnxMetadata(model), model, o);
+    } catch (const io::IoError&) {
+    }
+  }
   return o;
 }
 
@@ -166,9 +247,9 @@ cv::Mat OnnxDepthNetwork::Preprocess(const cv::Mat& image) const {
     bgr = image;
   }
   const cv::Rect2d r = InputRegion(image.size());
-  const cv::Rect roi(cv::Point(static_cast<int>(std::lround(r.x)), static_cast<int>(std::lround(r.y))),
-                     cv::Size(static_cast<int>(std::lround(r.width)),
-                              static_cast<int>(std::lround(r.height))));
+  const cv::Rect roi(
+      cv::Point(static_cast<int>(std::lround(r.x)), static_cast<int>(std::lround(r.y))),
+      cv::Size(static_cast<int>(std::lround(r.width)), static_cast<int>(std::lround(r.height))));
   const cv::Rect clipped = roi & cv::Rect(0, 0, image.cols, image.rows);
   cv::Mat resized;
   const cv::Size net_size(options_.input_width, options_.input_height);

@@ -5,10 +5,10 @@
 
 #include <array>
 #include <filesystem>
-#include <string>
-
+#include <map>
 #include <opencv2/core.hpp>
 #include <opencv2/dnn.hpp>
+#include <string>
 
 namespace hsdslam::depth {
 
@@ -48,17 +48,32 @@ struct OnnxDepthOptions {
   // cv::dnn backend and target names: "opencv"/"default", "cpu"/"opencl"/"opencl-fp16".
   std::string backend = "opencv";
   std::string target = "cpu";
+  // The output is metric depth (from the model's metadata): no scale recovery needed.
+  bool metric = false;
 
   // Throws std::invalid_argument naming the bad option.
   void Check() const;
 };
 
-// Per-model defaults for the two models in ../shared/models (by file name), else generic ones.
+// The model's metadata_props (empty when it has none, or in builds without libonnx). Throws
+// io::IoError naming the file when it is not a readable ONNX model.
+std::map<std::string, std::string> ReadOnnxMetadata(const std::filesystem::path& model);
+// True when this build can read metadata_props (libonnx was found).
+bool CanReadOnnxMetadata();
+
+// Sets the options that the hsdslam.* metadata keys name (input_height, input_width,
+// size_multiple, resize, channels, pixel_scale, mean, std, output, metric, min_depth, max_depth:
+// what train-depth's export writes). Throws std::invalid_argument naming `model` and the key.
+void ApplyOnnxMetadata(const std::map<std::string, std::string>& metadata,
+                       const std::filesystem::path& model, OnnxDepthOptions& options);
+
+// Defaults for `model`: its hsdslam.* metadata where present, else per-model defaults for the
+// two models in ../shared/models (by file name), else generic ones.
 OnnxDepthOptions DefaultOnnxOptions(const std::filesystem::path& model);
 
 struct NetworkOutput {
-  cv::Mat raw;    // CV_32FC1 network output at network resolution, before the kind conversion
-  cv::Mat depth;  // CV_32FC1 at the image size, 0 = invalid (cropped away or out of range)
+  cv::Mat raw;        // CV_32FC1 network output at network resolution, before the kind conversion
+  cv::Mat depth;      // CV_32FC1 at the image size, 0 = invalid (cropped away or out of range)
   bool valid = true;  // false when the output held NaN/Inf (depth then all 0)
 };
 

@@ -15,6 +15,7 @@ PACKAGES=(
   libnanoflann-dev
   libgtest-dev libgmock-dev
   libbenchmark-dev
+  libtorch-dev libonnx-dev  # train/: hsdslam train-depth and its ONNX export (optional in CMake)
 )
 
 missing=()

@@ -19,6 +19,8 @@ void AddDepthCommand(CLI::App& app);
 void AddDenseCommand(CLI::App& app);
 void AddSparseCommand(CLI::App& app);
 void AddRunCommand(CLI::App& app);
+// Built in every configuration; without libtorch it only explains how to get it.
+void AddTrainDepthCommand(CLI::App& app);
 
 // Runs a command body: an exception becomes one "error: ..." line on stderr and exit status 1
 // (thrown on as CLI::RuntimeError so that main returns it); a non-zero return is passed on too.

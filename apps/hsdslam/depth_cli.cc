@@ -8,6 +8,7 @@ namespace hsdslam::app {
 
 void AddDepthOptions(CLI::App& sub, DepthCliOptions& o) {
   const std::string g = "Depth";
+  o.given = [&sub](const std::string& flag) { return sub.count(flag) > 0; };
   sub.add_option("--depth", o.source,
                  "Depth source: network, stereo, sensor, lidar, gt, predicted, file")
       ->check(CLI::IsMember(depth::DepthSourceNames()))
@@ -110,26 +111,30 @@ depth::DepthSourceOptions ResolveDepthOptions(const DepthCliOptions& o, const io
   d.relative_sigma = o.relative_sigma;
   if (o.source == "network") {
     if (o.model.empty()) throw std::invalid_argument("--depth network needs --model FILE.onnx");
+    // The model's own metadata (DefaultOnnxOptions) gives way only to flags on the command line.
     d.network = depth::DefaultOnnxOptions(o.model);
+    const auto given = [&o](const char* flag) { return !o.given || o.given(flag); };
     if (o.size_multiple > 0) d.network.size_multiple = o.size_multiple;
     if (o.input_size.size() != 2) throw std::invalid_argument("--input-size takes H W");
-    d.network.input_height = o.input_size[0];
-    d.network.input_width = o.input_size[1];
-    d.network.resize = depth::ParseResizePolicy(o.resize);
-    d.network.channels = depth::ParseChannelOrder(o.channels);
-    d.network.output = depth::ParseOutputKind(o.output_kind);
+    if (given("--input-size")) {
+      d.network.input_height = o.input_size[0];
+      d.network.input_width = o.input_size[1];
+    }
+    if (given("--resize")) d.network.resize = depth::ParseResizePolicy(o.resize);
+    if (given("--channels")) d.network.channels = depth::ParseChannelOrder(o.channels);
+    if (given("--output-kind")) d.network.output = depth::ParseOutputKind(o.output_kind);
     if (o.mean.size() != 3 || o.stddev.size() != 3) {
       throw std::invalid_argument("--mean and --std take 3 values each");
     }
     for (int c = 0; c < 3; ++c) {
-      d.network.mean[c] = o.mean[c];
-      d.network.stddev[c] = o.stddev[c];
+      if (given("--mean")) d.network.mean[c] = o.mean[c];
+      if (given("--std")) d.network.stddev[c] = o.stddev[c];
     }
-    d.network.pixel_scale = o.pixel_scale;
+    if (given("--pixel-scale")) d.network.pixel_scale = o.pixel_scale;
     d.network.baseline = o.net_baseline;
     d.network.output_index = o.output_index;
-    d.network.min_depth = o.min_depth;
-    d.network.max_depth = o.max_depth;
+    if (given("--min-depth")) d.network.min_depth = o.min_depth;
+    if (given("--max-depth")) d.network.max_depth = o.max_depth;
     d.network.backend = o.backend;
     d.network.target = o.target;
   }
@@ -138,7 +143,10 @@ depth::DepthSourceOptions ResolveDepthOptions(const DepthCliOptions& o, const io
 
   std::string scale = o.scale;
   const double height = o.camera_height > 0 ? o.camera_height : seq.CameraHeight().value_or(0.0);
-  if (scale.empty()) scale = (o.source == "network" && height > 0) ? "ground" : "none";
+  // A model whose metadata says its depth is metric needs no scale recovery.
+  const bool metric_net = o.source == "network" && d.network.metric;
+  if (scale.empty())
+    scale = (o.source == "network" && height > 0 && !metric_net) ? "ground" : "none";
   d.scale.method = depth::ParseScaleMethod(scale);
   d.scale.window = o.scale_window;
   d.scale.camera_height = height;

@@ -5,6 +5,7 @@
 #pragma once
 
 #include <CLI/CLI.hpp>
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -42,6 +43,9 @@ struct DepthCliOptions {
   double relative_sigma = depth::DepthSourceOptions{}.relative_sigma;
   int num_disparities = 128;
   int block_size = 5;
+  // Whether a flag was on the command line (set by AddDepthOptions); network flags not given
+  // leave the model's metadata in force. Empty: every flag counts as given.
+  std::function<bool(const std::string&)> given;
 };
 
 void AddDepthOptions(CLI::App& sub, DepthCliOptions& options);

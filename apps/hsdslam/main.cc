@@ -44,6 +44,7 @@ int main(int argc, char** argv) {
   hsdslam::app::AddSparseCommand(app);
   hsdslam::app::AddRunCommand(app);
   hsdslam::app::AddDenseCommand(app);
+  hsdslam::app::AddTrainDepthCommand(app);
 
   try {
     app.parse(argc, argv);
