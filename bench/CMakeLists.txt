@@ -17,3 +17,10 @@ target_link_libraries(dense_benchmark PRIVATE hsdslam::dense benchmark::benchmar
 add_executable(sparse_benchmark sparse_benchmark.cc)
 target_link_libraries(sparse_benchmark PRIVATE hsdslam::sparse benchmark::benchmark hsdslam_options)
 target_compile_definitions(sparse_benchmark PRIVATE HSDSLAM_DEFAULT_SHARED_DIR="${HSDSLAM_SHARED_DIR}")
+
+if(HSDSLAM_HAVE_TORCH)
+  # Inference cost of train-depth's network through cv::dnn, and the cost of one training step.
+  add_executable(train_benchmark train_benchmark.cc)
+  target_link_libraries(train_benchmark PRIVATE hsdslam::train ${TORCH_LIBRARIES}
+    benchmark::benchmark hsdslam_options)
+endif()

@@ -3,6 +3,7 @@
 #include <cstdlib>
 #include <fstream>
 #include <limits>
+#include <map>
 #include <string>
 
 #include <gtest/gtest.h>
@@ -176,6 +177,34 @@ TEST(OnnxDepthNetwork, NanOutputMarksTheFrameInvalid) {
   const NetworkOutput r = net.Postprocess(raw, cv::Size(1242, 375), 0.0);
   EXPECT_FALSE(r.valid);
   EXPECT_EQ(cv::countNonZero(r.depth), 0);
+}
+
+TEST(OnnxDepthNetwork, MetadataSetsTheOptionsAndBadValuesNameTheKey) {
+  OnnxDepthOptions o;
+  const std::map<std::string, std::string> meta = {
+      {"hsdslam.input_height", "96"},      {"hsdslam.input_width", "320"},
+      {"hsdslam.output", "inverse-depth"}, {"hsdslam.mean", "0.45,0.4,0.35"},
+      {"hsdslam.std", "0.2,0.2,0.25"},     {"hsdslam.metric", "true"},
+      {"hsdslam.max_depth", "80"},         {"other.key", "ignored"}};
+  ApplyOnnxMetadata(meta, "m.onnx", o);
+  EXPECT_EQ(o.input_height, 96);
+  EXPECT_EQ(o.input_width, 320);
+  EXPECT_EQ(o.output, OutputKind::kInverseDepth);
+  EXPECT_DOUBLE_EQ(o.mean[2], 0.35);
+  EXPECT_DOUBLE_EQ(o.stddev[2], 0.25);
+  EXPECT_TRUE(o.metric);
+  EXPECT_DOUBLE_EQ(o.max_depth, 80.0);
+  try {
+    ApplyOnnxMetadata({{"hsdslam.input_width", "wide"}}, "m.onnx", o);
+    FAIL() << "no error";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("m.onnx"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("input_width"), std::string::npos) << e.what();
+  }
+  EXPECT_THROW(ApplyOnnxMetadata({{"hsdslam.mean", "0.4,0.4"}}, "m.onnx", o),
+               std::invalid_argument);
+  EXPECT_THROW(ApplyOnnxMetadata({{"hsdslam.output", "metres"}}, "m.onnx", o),
+               std::invalid_argument);
 }
 
 }  // namespace

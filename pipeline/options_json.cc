@@ -80,7 +80,7 @@ NLOHMANN_JSON_SERIALIZE_ENUM(LidarFit,
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(OnnxDepthOptions, model, input_height, input_width,
                                    size_multiple, resize, channels, pixel_scale, mean, stddev,
                                    output, baseline, output_index, min_depth, max_depth, backend,
-                                   target)
+                                   target, metric)
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(StereoOptions, num_disparities, block_size, uniqueness_ratio,
                                    speckle_window, speckle_range, pre_filter_cap, lr_max_diff,
                                    min_disparity_px, max_depth)
@@ -176,12 +176,12 @@ static_assert(sizeof(hsdslam::dense::TrackerOptions) == 136, "a field was added:
 static_assert(sizeof(hsdslam::dense::DenseSlamOptions) == 280, "a field was added: list it above");
 static_assert(sizeof(hsdslam::dense::DeformationGraphOptions) == 80,
               "a field was added: list it above");
-static_assert(sizeof(hsdslam::depth::OnnxDepthOptions) == 224, "a field was added: list it above");
+static_assert(sizeof(hsdslam::depth::OnnxDepthOptions) == 232, "a field was added: list it above");
 static_assert(sizeof(hsdslam::depth::StereoOptions) == 48, "a field was added: list it above");
 static_assert(sizeof(hsdslam::depth::GroundPlaneOptions) == 80, "a field was added: list it above");
 static_assert(sizeof(hsdslam::depth::ScaleRecoveryOptions) == 112,
               "a field was added: list it above");
-static_assert(sizeof(hsdslam::depth::DepthSourceOptions) == 512,
+static_assert(sizeof(hsdslam::depth::DepthSourceOptions) == 520,
               "a field was added: list it above");
 static_assert(sizeof(hsdslam::pipeline::HybridSlamOptions) == 688,
               "a field was added: list it above");
