@@ -63,8 +63,9 @@ void TrainOptions::Check() const {
                                 std::to_string(width) + " must be positive multiples of " +
                                 std::to_string(kSizeMultiple));
   }
-  if (!(min_depth > 0) || !(max_depth > min_depth)) {
-    throw std::invalid_argument("train-depth: need 0 < min_depth < max_depth");
+  if (!(min_depth > 0) || !(max_depth > min_depth) || !(initial_depth > min_depth) ||
+      !(initial_depth < max_depth)) {
+    throw std::invalid_argument("train-depth: need 0 < min_depth < initial_depth < max_depth");
   }
   if (batch < 1 || epochs < 1 || max_steps < 0) {
     throw std::invalid_argument("train-depth: batch and epochs must be >= 1, max_steps >= 0");
@@ -108,6 +109,12 @@ Trainer::Trainer(TrainOptions options, const TripletData& data)
   // The initial weights depend on the seed only.
   torch::manual_seed(options_.seed);
   depth_ = DepthNet();
+  {
+    const double lo = 1.0 / options_.max_depth, hi = 1.0 / options_.min_depth;
+    const double s0 = (1.0 / options_.initial_depth - lo) / (hi - lo);
+    torch::NoGradGuard no_grad;
+    for (auto& head : depth_->disp_head) head->conv->bias.fill_(std::log(s0 / (1 - s0)));
+  }
   std::vector<torch::Tensor> params = depth_->parameters();
   if (options_.pose == PoseSource::kNetwork) {
     pose_ = PoseNet();

@@ -35,6 +35,9 @@ struct LossWeights {
 struct TrainOptions {
   int height = 96, width = 320;  // multiples of kSizeMultiple
   double min_depth = 0.1, max_depth = 100.0;
+  // Depth the untrained network predicts everywhere (the disparity heads' bias): a road scene's
+  // typical depth, so that the first warps are of the right size.
+  double initial_depth = 10.0;
   PoseSource pose = PoseSource::kKnown;
   LossWeights loss;
   int batch = 4;

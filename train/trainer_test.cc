@@ -88,6 +88,27 @@ TEST_F(TrainerTest, TinyOverfitRunLowersTheLoss) {
   EXPECT_LT(log_error(), 0.7 * error_before);
 }
 
+// Photometric loss alone (known poses): the textured plane's depth is recovered from the motion.
+TEST_F(TrainerTest, SelfSupervisedRunFindsThePlaneDepth) {
+  TrainOptions o = SmallOptions();
+  o.loss.supervised = 0.0;
+  Trainer trainer(o, data_);
+  const cv::Mat& image = data_.sequences[0].images[2];
+  cv::Mat rgb;
+  cv::cvtColor(image, rgb, cv::COLOR_BGR2RGB);
+  rgb.convertTo(rgb, CV_32FC3, 1.0 / 255);
+  const auto input = torch::from_blob(rgb.data, {1, kH, kW, 3}).permute({0, 3, 1, 2}).clone();
+  auto log_error = [&] {
+    const auto d = trainer.PredictDepth(input).slice(2, 4, kH - 4).slice(3, 8, kW - 8);
+    return torch::log(d / kPlaneZ).abs().median().item<double>();
+  };
+  const double before = log_error();
+  for (int i = 0; i < 60; ++i) trainer.Step();
+  const double after = log_error();
+  std::fprintf(stderr, "median |log(d / z)| %.3f -> %.3f\n", before, after);
+  EXPECT_LT(after, 0.5 * before);
+}
+
 TEST_F(TrainerTest, PoseNetworkAndAllTermsGiveFiniteLosses) {
   TrainOptions o = SmallOptions();
   o.pose = PoseSource::kNetwork;
