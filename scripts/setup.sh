@@ -16,6 +16,7 @@ PACKAGES=(
   libgtest-dev libgmock-dev
   libbenchmark-dev
   chromium  # the viewer's browser test (headless, WebGL through SwiftShader)
+  libtorch-dev libonnx-dev  # train/: hsdslam train-depth and its ONNX export (optional in CMake)
 )
 
 missing=()

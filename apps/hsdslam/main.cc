@@ -45,6 +45,7 @@ int main(int argc, char** argv) {
   hsdslam::app::AddDenseCommand(app);
   hsdslam::app::AddMapCommand(app);
   hsdslam::app::AddViewCommand(app);
+  hsdslam::app::AddTrainDepthCommand(app);
 
   try {
     app.parse(argc, argv);
