@@ -1,6 +1,7 @@
 #include "sparse/map_io.h"
 
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <fstream>
 #include <random>
@@ -33,57 +34,58 @@ class SparseMapIo : public ::testing::Test {
   static void SetUpTestSuite() {
     const fs::path path = testing::SharedData(kTum);
     if (!fs::exists(path)) return;
-    seq_ = io::OpenSequence(path).release();
+    seq_ = io::OpenSequence(path);
     std::vector<cv::Mat> grays;
     for (size_t i = 0; i < 10; ++i) grays.push_back(seq_->LoadFrame(i).gray);
-    vocab_ = new std::shared_ptr<const Vocabulary>(std::make_shared<Vocabulary>(
-        TrainFromImages(grays, OrbExtractor(SparseSlamOptions{}.orb), VocabularyOptions{})));
-    dir_ = new fs::path(fs::temp_directory_path() / "hsdslam_tests" / "SparseMapIo");
-    fs::create_directories(*dir_);
-    SparseSlam slam(seq_->Camera(), seq_->Baseline(), *vocab_, SparseSlamOptions{});
+    vocab_ = std::make_shared<Vocabulary>(
+        TrainFromImages(grays, OrbExtractor(SparseSlamOptions{}.orb), VocabularyOptions{}));
+    // One folder per process: CTest runs the tests of this file as parallel processes.
+    dir_ =
+        fs::temp_directory_path() / "hsdslam_tests" / ("SparseMapIo_" + std::to_string(::getpid()));
+    fs::create_directories(dir_);
+    SparseSlam slam(seq_->Camera(), seq_->Baseline(), vocab_, SparseSlamOptions{});
     for (size_t i = 0; i < kMapFrames; ++i) {
       const io::Frame f = seq_->LoadFrame(i);
       slam.ProcessFrame(f.gray, f.depth, i, f.timestamp);
     }
     slam.Finish();
-    mapped_ = new std::vector<TrajectoryEntry>(slam.Trajectory());
-    slam.SaveMap(*dir_ / "sparse.map");
+    mapped_ = slam.Trajectory();
+    slam.SaveMap(dir_ / "sparse.map");
   }
   static void TearDownTestSuite() {
-    delete seq_;
-    delete vocab_;
-    delete dir_;
-    delete mapped_;
+    seq_.reset();
+    vocab_.reset();
+    fs::remove_all(dir_);
   }
   void SetUp() override {
     if (!seq_) GTEST_SKIP() << "real data not found at " << testing::SharedData(kTum);
   }
   std::unique_ptr<SparseSlam> NewSlam() const {
-    return std::make_unique<SparseSlam>(seq_->Camera(), seq_->Baseline(), *vocab_,
+    return std::make_unique<SparseSlam>(seq_->Camera(), seq_->Baseline(), vocab_,
                                         SparseSlamOptions{});
   }
 
   static constexpr size_t kMapFrames = 30;
-  static inline io::Sequence* seq_ = nullptr;
-  static inline std::shared_ptr<const Vocabulary>* vocab_ = nullptr;
-  static inline fs::path* dir_ = nullptr;
-  static inline std::vector<TrajectoryEntry>* mapped_ = nullptr;
+  static inline std::unique_ptr<io::Sequence> seq_;
+  static inline std::shared_ptr<const Vocabulary> vocab_;
+  static inline fs::path dir_;
+  static inline std::vector<TrajectoryEntry> mapped_;
 };
 
 TEST_F(SparseMapIo, LoadThenSaveIsByteIdentical) {
   auto slam = NewSlam();
-  slam->LoadMap(*dir_ / "sparse.map", false);
+  slam->LoadMap(dir_ / "sparse.map", false);
   EXPECT_GT(slam->NumKeyFrames(), 1u);
   EXPECT_GT(slam->NumMapPoints(), 100u);
-  slam->SaveMap(*dir_ / "again.map");
-  EXPECT_EQ(ReadBytes(*dir_ / "sparse.map"), ReadBytes(*dir_ / "again.map"));
+  slam->SaveMap(dir_ / "again.map");
+  EXPECT_EQ(ReadBytes(dir_ / "sparse.map"), ReadBytes(dir_ / "again.map"));
 }
 
 // A second run that starts in the middle of the mapped frames relocalises on its first frame and
 // reports poses in the map's frame (they agree with the first run's poses of the same frames).
 TEST_F(SparseMapIo, LocalizationRelocalisesIntoTheLoadedMapAndLeavesItUnchanged) {
   auto slam = NewSlam();
-  slam->LoadMap(*dir_ / "sparse.map", true);
+  slam->LoadMap(dir_ / "sparse.map", true);
   const size_t keyframes = slam->NumKeyFrames();
   std::vector<FrameResult> results;
   for (size_t i = 15; i < 37; ++i) {
@@ -97,7 +99,7 @@ TEST_F(SparseMapIo, LocalizationRelocalisesIntoTheLoadedMapAndLeavesItUnchanged)
   EXPECT_EQ(slam->NumKeyFrames(), keyframes);
   for (const FrameResult& r : results) {
     if (r.index >= kMapFrames) break;
-    const TrajectoryEntry& m = (*mapped_)[r.index];
+    const TrajectoryEntry& m = mapped_[r.index];
     ASSERT_EQ(m.index, r.index);
     EXPECT_LT((m.T_world_cam.Translation() - r.T_world_cam->Translation()).norm(), 0.02) << r.index;
   }
@@ -105,7 +107,7 @@ TEST_F(SparseMapIo, LocalizationRelocalisesIntoTheLoadedMapAndLeavesItUnchanged)
 
 TEST_F(SparseMapIo, ExtendingTheLoadedMapAddsKeyFrames) {
   auto slam = NewSlam();
-  slam->LoadMap(*dir_ / "sparse.map", false);
+  slam->LoadMap(dir_ / "sparse.map", false);
   const size_t keyframes = slam->NumKeyFrames();
   for (size_t i = 20; i < 37; ++i) {
     const io::Frame f = seq_->LoadFrame(i);
@@ -121,20 +123,20 @@ TEST_F(SparseMapIo, OtherVocabularyOrCameraIsRefusedWithTheFileName) {
       TrainFromImages(grays, OrbExtractor(SparseSlamOptions{}.orb), VocabularyOptions{}));
   SparseSlam slam(seq_->Camera(), seq_->Baseline(), other, SparseSlamOptions{});
   try {
-    slam.LoadMap(*dir_ / "sparse.map", false);
+    slam.LoadMap(dir_ / "sparse.map", false);
     ADD_FAILURE() << "loaded with another vocabulary";
   } catch (const io::IoError& e) {
     EXPECT_NE(std::string(e.what()).find("sparse.map"), std::string::npos) << e.what();
     EXPECT_NE(std::string(e.what()).find("vocabulary"), std::string::npos) << e.what();
   }
   EXPECT_EQ(slam.NumKeyFrames(), 0u);
-  SparseSlam half(seq_->Camera().Scaled(0.5, 0.5), seq_->Baseline(), *vocab_, SparseSlamOptions{});
-  EXPECT_THROW(half.LoadMap(*dir_ / "sparse.map", false), io::IoError);
+  SparseSlam half(seq_->Camera().Scaled(0.5, 0.5), seq_->Baseline(), vocab_, SparseSlamOptions{});
+  EXPECT_THROW(half.LoadMap(dir_ / "sparse.map", false), io::IoError);
 }
 
 TEST_F(SparseMapIo, FuzzedFilesAreRefusedCleanly) {
-  const std::vector<uint8_t> good = ReadBytes(*dir_ / "sparse.map");
-  const fs::path bad = *dir_ / "bad.map";
+  const std::vector<uint8_t> good = ReadBytes(dir_ / "sparse.map");
+  const fs::path bad = dir_ / "bad.map";
   std::mt19937 rng(3);
   for (int i = 0; i < 60; ++i) {
     std::vector<uint8_t> b = good;
@@ -154,8 +156,8 @@ TEST_F(SparseMapIo, FuzzedFilesAreRefusedCleanly) {
 // bounds or allocates what the bytes cannot hold.
 TEST_F(SparseMapIo, FuzzedPayloadsDecodeCleanlyOrFail) {
   auto owner = NewSlam();
-  owner->LoadMap(*dir_ / "sparse.map", false);
-  const std::vector<uint8_t> good = EncodeSparseMap(owner->map(), owner->calibration(), **vocab_);
+  owner->LoadMap(dir_ / "sparse.map", false);
+  const std::vector<uint8_t> good = EncodeSparseMap(owner->map(), owner->calibration(), *vocab_);
   // Non-owning: `owner` outlives every decoded map.
   const std::shared_ptr<const Calibration> calib(std::shared_ptr<void>(), &owner->calibration());
   std::mt19937 rng(5);
@@ -170,7 +172,7 @@ TEST_F(SparseMapIo, FuzzedPayloadsDecodeCleanlyOrFail) {
     Map map;
     KeyFrameDatabase db;
     try {
-      DecodeSparseMap(b, "payload", calib, **vocab_, &map, &db);
+      DecodeSparseMap(b, "payload", calib, *vocab_, &map, &db);
       ++accepted;
       EXPECT_EQ(db.Size(), map.NumKeyFrames());
     } catch (const io::IoError&) {
