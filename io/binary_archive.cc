@@ -39,9 +39,8 @@ uint64_t Fnv1a64(const uint8_t* data, size_t size) {
 }
 
 void ByteWriter::PutBytes(const void* data, size_t size) {
-  const size_t at = bytes_.size();
-  bytes_.resize(at + size);
-  if (size > 0) std::memcpy(bytes_.data() + at, data, size);
+  const auto* p = static_cast<const uint8_t*>(data);
+  if (size > 0) bytes_.insert(bytes_.end(), p, p + size);
 }
 
 const uint8_t* ByteReader::Take(size_t size) {

@@ -27,9 +27,10 @@ class ByteWriter {
   template <typename T>
   void Put(T value) {
     static_assert(std::is_arithmetic_v<T>);
-    const size_t at = bytes_.size();
-    bytes_.resize(at + sizeof(T));
-    std::memcpy(bytes_.data() + at, &value, sizeof(T));
+    // Byte by byte: with resize + memcpy or insert, GCC 12 at -O3 warns (falsely) that the
+    // vector is written past its end (-Wstringop-overflow).
+    const auto bytes = std::bit_cast<std::array<uint8_t, sizeof(T)>>(value);
+    for (const uint8_t b : bytes) bytes_.push_back(b);
   }
   void PutBytes(const void* data, size_t size);
   const std::vector<uint8_t>& bytes() const { return bytes_; }
