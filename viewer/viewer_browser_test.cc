@@ -10,7 +10,6 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <optional>
-#include <regex>
 #include <sstream>
 #include <string>
 
@@ -68,10 +67,34 @@ std::string Chromium(const fs::path& exe, const fs::path& profile, const std::st
          "--user-data-dir='" + profile.string() + "' " + action + " '" + url + "'";
 }
 
+// The status element's opening tag in the dumped DOM (std::regex is avoided: GCC 12 with the
+// sanitizers reports false maybe-uninitialized warnings inside it).
+std::string StatusTag(const std::string& dom) {
+  const size_t id = dom.find("id=\"status\"");
+  if (id == std::string::npos) return "";
+  const size_t open = dom.rfind('<', id);
+  const size_t close = dom.find('>', id);
+  if (open == std::string::npos || close == std::string::npos) return "";
+  return dom.substr(open, close - open + 1);
+}
+
 std::string Attribute(const std::string& dom, const std::string& name) {
-  const std::regex re("id=\"status\"[^>]*" + name + "=\"([^\"]*)\"");
-  std::smatch m;
-  return std::regex_search(dom, m, re) ? m[1].str() : std::string("(absent)");
+  const std::string tag = StatusTag(dom);
+  const std::string key = " " + name + "=\"";
+  const size_t at = tag.find(key);
+  if (at == std::string::npos) return "(absent)";
+  const size_t from = at + key.size();
+  const size_t to = tag.find('"', from);
+  return to == std::string::npos ? "(absent)" : tag.substr(from, to - from);
+}
+
+// The status element's text (the page's error messages).
+std::string StatusText(const std::string& dom) {
+  const size_t id = dom.find("id=\"status\"");
+  if (id == std::string::npos) return "";
+  const size_t from = dom.find('>', id);
+  const size_t to = from == std::string::npos ? from : dom.find('<', from);
+  return to == std::string::npos ? "" : dom.substr(from + 1, to - from - 1);
 }
 
 class ViewerBrowser : public ::testing::Test {
@@ -102,9 +125,7 @@ TEST_F(ViewerBrowser, LoadsWithoutErrorsAndDrawsTheDecimatedMap) {
   const ChromiumRun r = RunCommand(Chromium(chromium_, dir_ / "profile", "--dump-dom", url_));
   ASSERT_EQ(r.code, 0) << "chromium failed: " << r.output.substr(0, 2000);
   const std::string state = Attribute(r.output, "data-state");
-  std::smatch text;
-  std::regex_search(r.output, text, std::regex("id=\"status\"[^>]*>([^<]*)<"));
-  EXPECT_EQ(state, "ok") << "page errors: " << (text.empty() ? "" : text[1].str());
+  EXPECT_EQ(state, "ok") << "page errors: " << StatusText(r.output);
   EXPECT_EQ(Attribute(r.output, "data-errors"), "0");
   EXPECT_EQ(Attribute(r.output, "data-points"), std::to_string(kDrawnPoints));
   // Figures for the record, not asserted.
