@@ -123,7 +123,7 @@ DenseSlam::DenseSlam(const geometry::PinholeCamera& camera, DenseSlamOptions opt
 
 void DenseSlam::PredictForTracking(const geometry::SE3& T_world_cam) {
   PredictionOptions po;
-  po.mode = TimeFilter::kActive;
+  po.mode = localize_ ? TimeFilter::kAll : TimeFilter::kActive;  // a loaded map is all "seen"
   po.max_depth = options_.prediction_max_depth;
   if (options_.stable_tracking_coverage > 0.0f) {
     po.min_confidence = options_.map.c_stable;
@@ -210,6 +210,16 @@ DenseFrameResult DenseSlam::Process(const cv::Mat& image, const cv::Mat& depth,
     ++frame_;
     return res;
   }
+  if (awaiting_placement_) {
+    if (!T_world_init) {
+      res.T_world_cam = T_world_last_;
+      res.failure = "loaded map: waiting for a pose in it (relocalisation)";
+      res.surfels = map_.size();
+      ++frame_;
+      return res;
+    }
+    PlaceInLoadedMap(*T_world_init);
+  }
   last_depth_ = depth.clone();
   auto t0 = std::chrono::steady_clock::now();
   const InputFrame input = Preprocess(image, depth, camera_, options_.preprocess);
@@ -236,35 +246,70 @@ DenseFrameResult DenseSlam::Process(const cv::Mat& image, const cv::Mat& depth,
                            (options_.fuse_at_caller_pose || !track) && input.valid_pixels > 0;
   if (fuse_anyway) res.T_world_cam = *T_world_init;
 
-  if (res.tracked || fuse_anyway) {
-    // Fusion needs the index map of all active surfels at the tracked pose.
-    t0 = std::chrono::steady_clock::now();
-    PredictionOptions po;
-    po.mode = TimeFilter::kActive;
-    po.max_depth = options_.prediction_max_depth;
-    predictor_.Predict(map_, camera_, res.T_world_cam, frame_, po, &index_map_);
-    res.ms_prediction += MsSince(t0);
-    t0 = std::chrono::steady_clock::now();
-    res.fusion = Fuse(map_, input, index_map_, camera_, res.T_world_cam, frame_, options_.fusion);
-    res.ms_fusion = MsSince(t0);
-    res.fused = true;
-    ++fused_frames_;
-    if (last_tracked_frame_ >= 0) {
-      // Per-frame motion; spread evenly over the frames that failed in between.
-      const geometry::SE3 step = T_world_last_.Inverse() * res.T_world_cam;
-      const int gap = frame_ - last_tracked_frame_;
-      velocity_ = gap == 1 ? step : geometry::SE3::Exp(step.Log() / gap);
-    }
-    last_tracked_frame_ = frame_;
-    T_world_last_ = res.T_world_cam;
-    t0 = std::chrono::steady_clock::now();
-    PredictForTracking(T_world_last_);
-    res.ms_prediction += MsSince(t0);
-    res.surfels_in_view = last_prediction_.surfels_visited;
-  }
+  if (res.tracked || fuse_anyway) FuseAndPredict(input, &res);
   res.surfels = map_.size();
   ++frame_;
   return res;
+}
+
+void DenseSlam::FuseAndPredict(const InputFrame& input, DenseFrameResult* res) {
+  if (!localize_) {
+    // Fusion needs the index map of all active surfels at the tracked pose.
+    auto t0 = std::chrono::steady_clock::now();
+    PredictionOptions po;
+    po.mode = TimeFilter::kActive;
+    po.max_depth = options_.prediction_max_depth;
+    predictor_.Predict(map_, camera_, res->T_world_cam, frame_, po, &index_map_);
+    res->ms_prediction += MsSince(t0);
+    t0 = std::chrono::steady_clock::now();
+    res->fusion = Fuse(map_, input, index_map_, camera_, res->T_world_cam, frame_, options_.fusion);
+    res->ms_fusion = MsSince(t0);
+    res->fused = true;
+    ++fused_frames_;
+  }
+  if (last_tracked_frame_ >= 0) {
+    // Per-frame motion; spread evenly over the frames that failed in between.
+    const geometry::SE3 step = T_world_last_.Inverse() * res->T_world_cam;
+    const int gap = frame_ - last_tracked_frame_;
+    velocity_ = gap == 1 ? step : geometry::SE3::Exp(step.Log() / gap);
+  }
+  last_tracked_frame_ = frame_;
+  T_world_last_ = res->T_world_cam;
+  const auto t0 = std::chrono::steady_clock::now();
+  PredictForTracking(T_world_last_);
+  res->ms_prediction += MsSince(t0);
+  res->surfels_in_view = last_prediction_.surfels_visited;
+}
+
+void DenseSlam::ContinueFrom(SurfelMap map, int now, bool localize) {
+  if (frame_ != 0 || map_.size() > 0) {
+    throw std::logic_error("dense: ContinueFrom needs a system that has processed no frame");
+  }
+  if (now < 0) throw std::invalid_argument("dense: a loaded map's clock cannot be negative");
+  map_ = std::move(map);
+  frame_ = now;
+  awaiting_placement_ = map_.size() > 0;
+  localize_ = localize;
+}
+
+void DenseSlam::PlaceInLoadedMap(const geometry::SE3& T_world_cam) {
+  awaiting_placement_ = false;
+  T_world_last_ = T_world_cam;
+  if (!localize_) {
+    PredictionOptions po;
+    po.mode = TimeFilter::kAll;
+    po.max_depth = options_.prediction_max_depth;
+    predictor_.Predict(map_, camera_, T_world_cam, frame_, po, &index_map_);
+    std::vector<SurfelHandle> seen = index_map_.index;
+    std::sort(seen.begin(), seen.end());
+    seen.erase(std::unique(seen.begin(), seen.end()), seen.end());
+    for (SurfelHandle h : seen) {
+      if (h == kNoSurfel) continue;
+      map_.Mutable(h).t = frame_;
+      map_.NoteUpdated(h);
+    }
+  }
+  PredictForTracking(T_world_cam);
 }
 
 void DenseSlam::Deform(const DeformationGraph& graph) {

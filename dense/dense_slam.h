@@ -104,6 +104,16 @@ class DenseSlam {
   // deformation graph, then re-renders the tracking model (a loop closure).
   void Deform(const DeformationGraph& graph);
 
+  // Continues from a saved map (dense/surfel_map_io.h), before the first frame: the surfels'
+  // clock resumes at `now`. Frames wait (neither tracked nor fused) until a caller's pose places
+  // the camera in the map; the surfels then in view are reactivated, as after an ElasticFusion
+  // loop, so that fusion merges into them instead of doubling them. With `localize` frames are
+  // tracked against the whole map (active or not) and never fused: the map stays as loaded.
+  void ContinueFrom(SurfelMap map, int now, bool localize);
+  // A loaded map still waiting for the caller's first pose.
+  bool awaiting_placement() const { return awaiting_placement_; }
+  bool localizing() const { return localize_; }
+
   const SurfelMap& map() const { return map_; }
   // Frame number of the last tracked (or caller-placed) frame, -1 before the first.
   int last_tracked_frame() const { return last_tracked_frame_; }
@@ -114,6 +124,11 @@ class DenseSlam {
  private:
   // Renders the tracking model at T_world_cam into last_prediction_.
   void PredictForTracking(const geometry::SE3& T_world_cam);
+  // The caller's first pose in a loaded map: reactivate what it sees (unless localizing) and
+  // render the tracking model there.
+  void PlaceInLoadedMap(const geometry::SE3& T_world_cam);
+  // Fuses a tracked (or caller-placed) frame and renders the tracking model at its pose.
+  void FuseAndPredict(const InputFrame& input, DenseFrameResult* res);
   bool UseVelocity() const;
   // The caller's pose, else the constant-velocity prediction (or the last pose without one).
   geometry::SE3 PredictedPose(const std::optional<geometry::SE3>& T_world_init) const;
@@ -131,6 +146,8 @@ class DenseSlam {
   int fused_frames_ = 0;
   geometry::SE3 T_world_last_;  // pose of the last successfully tracked frame
   int last_tracked_frame_ = -1;
+  bool awaiting_placement_ = false;  // ContinueFrom: no caller pose yet
+  bool localize_ = false;            // ContinueFrom(localize): track, never fuse
   // Motion of one frame, T_last_next in the last camera's frame, while known.
   std::optional<geometry::SE3> velocity_;
   cv::Mat last_depth_;               // the previous input depth, to spot repeated frames

@@ -7,7 +7,9 @@
 #include <limits>
 #include <stdexcept>
 
+#include "dense/surfel_map_io.h"
 #include "geometry/so3.h"
+#include "io/binary_archive.h"
 
 namespace hsdslam::pipeline {
 
@@ -101,6 +103,8 @@ std::string PoseReasonName(PoseReason r) {
       return "mode-dense";
     case PoseReason::kSparseLost:
       return "sparse-lost";
+    case PoseReason::kAwaitingMap:
+      return "awaiting-map";
     case PoseReason::kTied:
       return "worlds-tied";
   }
@@ -299,6 +303,7 @@ void HybridSlam::ProcessDense(const cv::Mat& image, const cv::Mat& depth, Hybrid
   if (!init) {
     res->pose_source = d.tracked ? PoseSource::kDenseOnly : PoseSource::kNone;
     res->pose_reason = tie_now                      ? PoseReason::kTied
+                       : dense_->awaiting_placement() ? PoseReason::kAwaitingMap
                        : d.repeated_depth           ? PoseReason::kRepeatedDepth
                        : mode == HybridMode::kDense ? PoseReason::kModeDense
                                                     : PoseReason::kSparseLost;
@@ -354,7 +359,7 @@ void HybridSlam::HandleLoop(const sparse::LoopEvent& event, size_t frame_index,
   // them (the keyframe's dense pose) to where the corrected sparse pose puts them.
   std::map<uint64_t, size_t> frame_of_keyframe;
   for (const sparse::KeyFramePose& k : sparse_->KeyFramePoses()) {
-    frame_of_keyframe[k.id] = k.frame_index;
+    if (!loaded_keyframes_.contains(k.id)) frame_of_keyframe[k.id] = k.frame_index;
   }
   const std::vector<dense::DeformationConstraint> constraints = LoopConstraints(
       event.keyframe_T_world_cam, frame_of_keyframe, keyframe_samples_, T_dense_sparse_);
@@ -404,6 +409,49 @@ void HybridSlam::Finish() {
     HandleLoop(e, results_.empty() ? 0 : results_.back().index, &record);
     loops_.push_back(record);
   }
+}
+
+namespace {
+constexpr io::Magic kWorldTieMagic = {'H', 'S', 'D', 'H', 'Y', 'B', 'R', '1'};
+constexpr uint32_t kWorldTieVersion = 1;
+}  // namespace
+
+void HybridSlam::SaveMap(const std::filesystem::path& dir) const {
+  sparse_->SaveMap(dir / "sparse.map");
+  dense::SaveSurfelMap(dir / "surfels.map", dense_->map(), dense_->frames());
+  io::ByteWriter w;
+  w.Put<uint8_t>(worlds_tied_ ? 1 : 0);
+  for (int i = 0; i < 4; ++i) w.Put(T_dense_sparse_.Rotation().Quaternion().coeffs()[i]);
+  for (int i = 0; i < 3; ++i) w.Put(T_dense_sparse_.Translation()[i]);
+  io::WriteArchive(dir / "hybrid.map", kWorldTieMagic, kWorldTieVersion, w.bytes());
+}
+
+void HybridSlam::LoadMap(const std::filesystem::path& dir, bool localize) {
+  if (options_.mode == HybridMode::kDense) {
+    throw std::invalid_argument("pipeline: mode dense cannot continue a saved map (nothing "
+                                "relocalises it); use H+L, H or O");
+  }
+  if (!results_.empty()) throw std::logic_error("pipeline: LoadMap before the first frame");
+  const std::filesystem::path tie_file = dir / "hybrid.map";
+  const std::vector<uint8_t> payload = io::ReadArchive(tie_file, kWorldTieMagic, kWorldTieVersion);
+  io::ByteReader r(payload, tie_file);
+  const bool tied = r.Get<uint8_t>() != 0;
+  Eigen::Vector4d q;
+  geometry::Vec3 t;
+  for (int i = 0; i < 4; ++i) q[i] = r.Get<double>();
+  for (int i = 0; i < 3; ++i) t[i] = r.Get<double>();
+  r.ExpectEnd();
+  if (!q.allFinite() || std::abs(q.norm() - 1.0) > 1e-6 || !t.allFinite()) {
+    throw io::IoError(tie_file, "not a valid pose between the dense and the sparse world");
+  }
+  sparse_->LoadMap(dir / "sparse.map", localize);
+  if (options_.mode != HybridMode::kSparse) {
+    dense::LoadedSurfelMap loaded = dense::LoadSurfelMap(dir / "surfels.map");
+    dense_->ContinueFrom(std::move(loaded.map), loaded.now, localize);
+  }
+  T_dense_sparse_ = geometry::SE3(geometry::SO3::FromUnitQuaternion(Eigen::Quaterniond(q)), t);
+  worlds_tied_ = tied;
+  for (const sparse::KeyFramePose& k : sparse_->KeyFramePoses()) loaded_keyframes_.insert(k.id);
 }
 
 std::vector<geometry::SE3> HybridSlam::Poses() const {

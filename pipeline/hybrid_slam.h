@@ -9,11 +9,13 @@
 #include <Eigen/Core>
 #include <cstdint>
 #include <deque>
+#include <filesystem>
 #include <map>
 #include <memory>
 #include <mutex>
 #include <opencv2/core.hpp>
 #include <optional>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -103,6 +105,7 @@ enum class PoseReason {
   kModeDense,       // mode dense: the dense tracker alone, by design
   kSparseLost,      // the sparse tracker had no pose: dense tracking carried on alone
   kTied,            // the sparse tracker's first pose (late start): the worlds were tied here
+  kAwaitingMap,     // a loaded map: no sparse pose in it yet (relocalisation), nothing fused
 };
 std::string PoseReasonName(PoseReason r);
 
@@ -154,6 +157,14 @@ class HybridSlam {
                             size_t index, double timestamp);
   void Finish();
 
+  // Saved maps (a folder): sparse.map, surfels.map and hybrid.map (how the dense world sits in the
+  // sparse one). SaveMap after Finish(). LoadMap before the first frame: the sparse tracker
+  // relocalises into its map, and the dense map waits for that first pose, then continues (or,
+  // with `localize`, only tracks). Mode dense cannot load (nothing relocalises it). Both throw
+  // io::IoError naming the file.
+  void SaveMap(const std::filesystem::path& dir) const;
+  void LoadMap(const std::filesystem::path& dir, bool localize);
+
   // The system's pose of every processed frame, in processing order.
   const std::vector<HybridFrameResult>& Results() const { return results_; }
   std::vector<geometry::SE3> Poses() const;
@@ -185,6 +196,8 @@ class HybridSlam {
   bool worlds_tied_ = false;
   std::optional<geometry::SE3> last_sparse_, prev_sparse_;  // of the last two frames with a pose
   std::map<size_t, KeyFrameSamples> keyframe_samples_;      // by frame index
+  // Keyframes of a loaded map: their frame numbers are another run's and they have no samples.
+  std::set<uint64_t> loaded_keyframes_;
   std::vector<HybridFrameResult> results_;
   std::vector<HybridLoopRecord> loops_;
   std::mutex events_mutex_;

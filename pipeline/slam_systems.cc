@@ -435,9 +435,15 @@ FrameReport HybridSystem::Process(const io::Frame& frame, const cv::Mat& depth) 
 
 // Poses after every deformation (Results() holds them bent with the map).
 void HybridSystem::SaveMap(const fs::path& dir) const {
-  slam_.sparse().SaveMap(dir / "sparse.map");
+  slam_.SaveMap(dir);
   SaveVocabulary(*vocabulary_.vocabulary, dir);
-  dense::SaveSurfelMap(dir / "surfels.map", slam_.dense().map(), slam_.dense().frames());
+}
+
+void HybridSystem::LoadMap(const fs::path& dir, bool localize) {
+  slam_.LoadMap(dir, localize);
+  spdlog::info("run: loaded {} keyframes, {} map points and {} surfels from {}{}",
+               slam_.sparse().NumKeyFrames(), slam_.sparse().NumMapPoints(), slam_.map().size(),
+               dir.string(), localize ? " (localisation only)" : "");
 }
 
 std::vector<FinalPose> HybridSystem::FinalTrajectory() const {

@@ -95,6 +95,7 @@ class HybridSystem : public SlamSystem {
   std::vector<FinalPose> FinalTrajectory() const override;
   void WriteOutputs(const std::filesystem::path& out, nlohmann::json* summary) const override;
   void SaveMap(const std::filesystem::path& dir) const override;
+  void LoadMap(const std::filesystem::path& dir, bool localize) override;
   const HybridSlam& slam() const { return slam_; }
 
  private:

@@ -127,6 +127,58 @@ TEST_F(CliMap, DenseSavesTheFullSurfelMapThatReloadsByteIdentical) {
   EXPECT_EQ(ReadBytes(d / "dmap" / "surfels.map"), ReadBytes(d / "again.map"));
 }
 
+// The hybrid system (`run`): the second run relocalises into the sparse map, places the camera in
+// the loaded surfel map there and goes on fusing into it (or, with --localize, only tracks).
+TEST_F(CliMap, RunContinuesTheSavedHybridMapOrLocalisesInIt) {
+  const fs::path& d = dir_;
+  const int mapped = kFrames * 2 / 3, start = kFrames / 3;
+  testing::CliResult r = RunHsdslam("run " + Quote(d / "seq") + " --depth gt --frames " +
+                                    std::to_string(mapped) + " --no-render --no-viewer --save-map " +
+                                    Quote(d / "hmap") + " --out " + Quote(d / "h1"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  for (const char* f : {"sparse.map", "surfels.map", "hybrid.map", "vocabulary.voc"}) {
+    EXPECT_TRUE(fs::exists(d / "hmap" / f)) << f;
+  }
+  const nlohmann::json h1 = ReadJson(d / "h1" / "summary.json");
+  const auto p1 = ReadTumPositions(d / "h1" / "trajectory.tum");
+  for (const bool localize : {false, true}) {
+    const fs::path out = d / (localize ? "h2l" : "h2");
+    // Localisation adds nothing to the map, so it stays on mapped road: frames [start, mapped).
+    const int frames = localize ? mapped - start : kFrames - start;
+    r = RunHsdslam("run " + Quote(d / "seq") + " --depth gt --first " + std::to_string(start) +
+                   " --frames " + std::to_string(frames) + " --no-render --no-viewer --load-map " + Quote(d / "hmap") +
+                   (localize ? " --localize" : "") + " --save-map " + Quote(out / "map") +
+                   " --out " + Quote(out));
+    ASSERT_EQ(r.code, 0) << r.output;
+    const nlohmann::json h2 = ReadJson(out / "summary.json");
+    EXPECT_EQ(h2["frame_status"].value("relocalised", 0), 1) << h2.dump();
+    EXPECT_EQ(h2["pose_reason"].value("awaiting-map", 0), 0) << h2.dump();
+    const dense::LoadedSurfelMap m1 = dense::LoadSurfelMap(d / "hmap" / "surfels.map");
+    const dense::LoadedSurfelMap m2 = dense::LoadSurfelMap(out / "map" / "surfels.map");
+    EXPECT_EQ(m2.now, m1.now + frames) << "the surfels' clock goes on";
+    if (localize) {
+      EXPECT_EQ(h2["surfels"], h1["surfels"]);
+      EXPECT_EQ(m2.map.size(), m1.map.size());
+    } else {
+      // The drive past the mapped road adds surfels; the mapped part merges into the loaded ones.
+      EXPECT_GT(h2["surfels"].get<int>(), h1["surfels"].get<int>());
+    }
+    // Poses in the map's frame: where both runs went they agree without alignment.
+    int common = 0;
+    for (const auto& [t, p] : ReadTumPositions(out / "trajectory.tum")) {
+      const auto it = p1.find(t);
+      if (it == p1.end()) continue;
+      ++common;
+      EXPECT_LT((it->second - p).norm(), 0.1) << "t " << t << (localize ? " (localize)" : "");
+    }
+    EXPECT_EQ(common, mapped - start);
+  }
+  r = RunHsdslam("run " + Quote(d / "seq") + " --depth gt --mode dense --load-map " +
+                 Quote(d / "hmap") + " --no-render --no-viewer --out " + Quote(d / "h3"));
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("mode dense cannot continue"), std::string::npos) << r.output;
+}
+
 TEST_F(CliMap, BadMapFoldersAreClearErrors) {
   const fs::path& d = dir_;
   testing::CliResult r = RunHsdslam("sparse " + Quote(d / "seq") + " --depth gt --load-map " +
@@ -140,6 +192,15 @@ TEST_F(CliMap, BadMapFoldersAreClearErrors) {
                  Quote(d / "corrupt") + " --out " + Quote(d / "bad2"));
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.output.find("corrupt"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("terminate"), std::string::npos) << r.output;
+  // A sparse command's map folder given to `run`: no surfels, nothing ties the two worlds.
+  r = RunHsdslam("sparse " + Quote(d / "seq") + " --depth gt --frames 8 --save-map " +
+                 Quote(d / "half") + " --out " + Quote(d / "half_run"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  r = RunHsdslam("run " + Quote(d / "seq") + " --depth gt --load-map " +
+                 Quote(d / "half") + " --no-render --no-viewer --out " + Quote(d / "bad4"));
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("hybrid.map"), std::string::npos) << r.output;
   EXPECT_EQ(r.output.find("terminate"), std::string::npos) << r.output;
   r = RunHsdslam("sparse " + Quote(d / "seq") + " --depth gt --localize --out " +
                  Quote(d / "bad3"));

@@ -137,7 +137,7 @@ void AddRunCommand(CLI::App& app) {
                 "Sparse loops correct the trajectory but do not bend the dense map");
   sub->add_flag("--no-render", args->no_render, "Do not write the PNG renders");
   AddConfigOptions(*sub, args->config);
-  AddMapCliOptions(*sub, args->maps, false);
+  AddMapCliOptions(*sub, args->maps, true);
   sub->footer(
       "Writes OUT/trajectory.tum and OUT/trajectory.kitti (the hybrid poses, bent with the map at "
       "each loop), OUT/sparse_trajectory.tum, OUT/map.ply (stable surfels), OUT/loops.csv (each "

@@ -82,7 +82,7 @@ double ResolvedBaseline(const SparseCliOptions& cli, const io::Sequence& seq) {
 
 void AddMapCliOptions(CLI::App& sub, MapCliOptions& o, bool can_load) {
   sub.add_option("--save-map", o.save_map,
-                 "Folder to save the maps to at the end (sparse.map, surfels.map, vocabulary.voc)");
+                 "Folder to save the maps to at the end (sparse.map, surfels.map, hybrid.map, vocabulary.voc)");
   if (!can_load) return;
   sub.add_option("--load-map", o.load_map,
                  "Folder of maps saved by --save-map to continue from: tracking relocalises into "
@@ -90,7 +90,7 @@ void AddMapCliOptions(CLI::App& sub, MapCliOptions& o, bool can_load) {
                  "--vocab is given)");
   sub.add_flag("--localize", o.localize,
                "With --load-map: track against the loaded map without changing it (no keyframes, "
-               "local mapping or loop closing)");
+               "local mapping or loop closing; run: no fusion into the surfel map)");
 }
 
 std::string VocabularyFileFor(const std::string& file, const MapCliOptions& maps) {

@@ -45,7 +45,7 @@ void ApplySparseCliOptions(const SparseCliOptions& cli, const io::Sequence& seq,
 // The stereo baseline the tracker gets: --baseline, else the sequence's (0: virtual).
 double ResolvedBaseline(const SparseCliOptions& cli, const io::Sequence& seq);
 
-// --save-map / --load-map / --localize (maps in a folder: sparse.map, surfels.map,
+// --save-map / --load-map / --localize (maps in a folder: sparse.map, surfels.map, hybrid.map,
 // vocabulary.voc).
 struct MapCliOptions {
   std::string save_map;
