@@ -25,7 +25,7 @@ struct MapArgs {
 int RunMap(const MapArgs& args) {
   const fs::path dir = args.dir;
   if (!fs::is_directory(dir)) throw io::IoError(dir, "no such map folder");
-  for (const char* f : {"sparse.map", "vocabulary.voc", "surfels.map"}) {
+  for (const char* f : {"sparse.map", "vocabulary.voc", "surfels.map", "hybrid.map"}) {
     if (fs::exists(dir / f)) fmt::print("{}: {} bytes\n", f, fs::file_size(dir / f));
   }
   if (!fs::exists(dir / "surfels.map")) return 0;
