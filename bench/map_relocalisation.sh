@@ -4,7 +4,9 @@
 #   1. `sparse` on frames 0-460 with --save-map (the lap's loop closes at frame 460);
 #   2. `sparse --first 461 --load-map --localize` on the second lap;
 #   3. `sparse` on all 927 frames (the single run);
-#   4. `run` (hybrid) on frames 0-460 with --save-map, then `hsdslam map --resave` and cmp.
+#   4. `run` (hybrid) on frames 0-460 with --save-map, then `hsdslam map --resave` and cmp;
+#   5. `run --first 461 --load-map` continuing that map, and with --localize, beside the single
+#      927-frame `run`: ATE of frames 461-926 in the map frame and the maps' surface accuracy.
 # ATE "in the map frame" is without any alignment: the map's world is frame 0's camera, which is
 # the ground truth's origin (poses/00.txt starts at the identity).
 #   bench/map_relocalisation.sh [LOOP_RENDER] [WORK_DIR]
@@ -59,3 +61,19 @@ PY
   --out "$WORK/hybrid_lap1" > "$WORK/hybrid_lap1.log" 2>&1
 "$HSDSLAM" map "$WORK/hmap" --resave "$WORK/hmap_again"
 cmp "$WORK/hmap/surfels.map" "$WORK/hmap_again/surfels.map" && echo "surfels.map: reloaded and saved again byte-identical"
+
+"$HSDSLAM" run "$SEQ" --depth gt --first 461 --no-render --no-viewer --load-map "$WORK/hmap" \
+  --out "$WORK/hybrid_lap2" > "$WORK/hybrid_lap2.log" 2>&1
+"$HSDSLAM" run "$SEQ" --depth gt --first 461 --no-render --no-viewer --load-map "$WORK/hmap" \
+  --localize --out "$WORK/hybrid_lap2_localize" > "$WORK/hybrid_lap2_localize.log" 2>&1
+"$HSDSLAM" run "$SEQ" --depth gt --no-render --no-viewer --out "$WORK/hybrid_single" \
+  > "$WORK/hybrid_single.log" 2>&1
+echo "hybrid lap 2 continuing the map:   $(ate "$WORK/hybrid_lap2/trajectory.tum" 461)"
+echo "hybrid lap 2 localised in the map: $(ate "$WORK/hybrid_lap2_localize/trajectory.tum" 461)"
+echo "hybrid single run, same frames:    $(ate "$WORK/hybrid_single/trajectory.tum" 461)"
+for r in hybrid_lap1 hybrid_lap2 hybrid_single; do
+  "$HSDSLAM" eval-surface --est "$WORK/$r/map.ply" --ref "$SEQ/sequences/00/surface.ply" \
+    --max-dist 1 --json "$WORK/$r/surface.json" > /dev/null
+  python3 -c "import json,sys; f=json.load(open(sys.argv[1])); print(sys.argv[2], 'accuracy mean', round(f['accuracy']['mean'], 3), 'm')" \
+    "$WORK/$r/surface.json" "$r"
+done
