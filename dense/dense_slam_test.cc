@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstdio>
 #include <limits>
+#include <optional>
 #include <vector>
 
 #include "dense/test_scene.h"
@@ -223,6 +224,57 @@ TEST(DenseSlam, FusesAtTheCallerPoseOnlyWhenAsked) {
       EXPECT_EQ(slam.last_tracked_frame(), 1);
     }
   }
+}
+
+// A map continued after loading: frames without a pose wait (nothing fused), the first caller pose
+// places the camera, later frames track against the loaded surfels (which the view reactivated
+// after they had gone inactive); localising tracks the same frames and leaves the map as loaded.
+TEST(DenseSlam, ContinuesFromALoadedMapOnceACallerPosePlacesIt) {
+  testing::BoxRoom room;
+  const geometry::PinholeCamera cam(160, 120, 80, 80, 79.5, 59.5);
+  DenseSlamOptions opts;
+  opts.tracker.w_rgb = 0.1f;
+  opts.preprocess.bilateral_radius = 0;
+  DenseSlam first(cam, opts);
+  for (int k = 0; k < 6; ++k) {
+    cv::Mat depth, bgr;
+    room.Render(cam, PathPose(k), &depth, &bgr);
+    ASSERT_TRUE(first.Process(bgr, depth).tracked) << k;
+  }
+  // The saved clock is far ahead: every loaded surfel is inactive until the view reactivates it.
+  const int now = first.frames() + opts.map.time_window + 5;
+  for (const bool localize : {false, true}) {
+    DenseSlam second(cam, opts);
+    second.ContinueFrom(first.map(), now, localize);
+    EXPECT_TRUE(second.awaiting_placement());
+    cv::Mat depth, bgr;
+    room.Render(cam, PathPose(3), &depth, &bgr);
+    DenseFrameResult r = second.Process(bgr, depth);  // no pose: waits
+    EXPECT_FALSE(r.tracked);
+    EXPECT_FALSE(r.fused);
+    EXPECT_EQ(r.frame, now);
+    EXPECT_EQ(second.map().size(), first.map().size());
+    for (int k = 3; k < 9; ++k) {
+      room.Render(cam, PathPose(k), &depth, &bgr);
+      // The caller's pose on the first placed frame only, 2 cm off; the rest track on their own.
+      const std::optional<SE3> init =
+          k == 3 ? std::optional<SE3>(PathPose(3) * SE3(SO3(), Vec3(0.02, 0, 0))) : std::nullopt;
+      r = second.Process(bgr, depth, init);
+      ASSERT_TRUE(r.tracked) << k << (localize ? " localize: " : ": ") << r.failure;
+      EXPECT_EQ(r.fused, !localize) << k;
+      EXPECT_LT((PathPose(k).Inverse() * r.T_world_cam).Translation().norm(), 0.003) << k;
+    }
+    EXPECT_FALSE(second.awaiting_placement());
+    if (localize) {
+      EXPECT_EQ(second.map().size(), first.map().size());
+    }
+    EXPECT_EQ(second.frames(), now + 7);
+  }
+  DenseSlam used(cam, opts);
+  cv::Mat depth, bgr;
+  room.Render(cam, PathPose(0), &depth, &bgr);
+  used.Process(bgr, depth);
+  EXPECT_THROW(used.ContinueFrom(first.map(), now, false), std::logic_error);
 }
 
 // A loop closure bends the map and the last pose together: after a graph that moves everything

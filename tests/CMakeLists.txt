@@ -78,3 +78,12 @@ target_compile_definitions(cli_map_tests PRIVATE HSDSLAM_BINARY="$<TARGET_FILE:h
 add_dependencies(cli_map_tests hsdslam)
 gtest_discover_tests(cli_map_tests DISCOVERY_TIMEOUT 60
   PROPERTIES ENVIRONMENT "HSDSLAM_SHARED=${HSDSLAM_SHARED_DIR}")
+
+# The shipped depth network on a render it was not trained on.
+add_executable(town_network_tests town_network_test.cc)
+target_link_libraries(town_network_tests PRIVATE hsdslam_testing GTest::gtest_main
+  nlohmann_json::nlohmann_json)
+target_compile_definitions(town_network_tests PRIVATE HSDSLAM_BINARY="$<TARGET_FILE:hsdslam>"
+  HSDSLAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+add_dependencies(town_network_tests hsdslam)
+gtest_discover_tests(town_network_tests DISCOVERY_TIMEOUT 60)
