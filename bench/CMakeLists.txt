@@ -9,7 +9,8 @@ target_compile_definitions(orb_benchmark PRIVATE HSDSLAM_DEFAULT_SHARED_DIR="${H
 
 add_executable(depth_benchmark depth_benchmark.cc)
 target_link_libraries(depth_benchmark PRIVATE hsdslam::depth benchmark::benchmark hsdslam_options)
-target_compile_definitions(depth_benchmark PRIVATE HSDSLAM_DEFAULT_SHARED_DIR="${HSDSLAM_SHARED_DIR}")
+target_compile_definitions(depth_benchmark PRIVATE HSDSLAM_DEFAULT_SHARED_DIR="${HSDSLAM_SHARED_DIR}"
+  HSDSLAM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 add_executable(dense_benchmark dense_benchmark.cc)
 target_link_libraries(dense_benchmark PRIVATE hsdslam::dense benchmark::benchmark hsdslam_options)

@@ -82,6 +82,27 @@ void BM_NetworkInfer(benchmark::State& state) {
 }
 BENCHMARK(BM_NetworkInfer)->Arg(0)->Arg(1)->Unit(benchmark::kMillisecond)->UseRealTime();
 
+// The shipped town network (models/, its own metadata: 96x320, metric) as the SLAM system uses
+// it: the whole Infer (resize, normalise, forward, upsample) on a 620x188 (arg 0) or a 1241x376
+// (arg 1) frame.
+void BM_TownNetworkInfer(benchmark::State& state) {
+  const auto model =
+      std::filesystem::path(HSDSLAM_SOURCE_DIR) / "models" / "town-depth-96x320.onnx";
+  if (!std::filesystem::exists(model)) {
+    state.SkipWithError(("model not found: " + model.string()).c_str());
+    return;
+  }
+  hsdslam::depth::OnnxDepthNetwork net(hsdslam::depth::DefaultOnnxOptions(model));
+  const bool kitti = state.range(0) == 1;
+  const cv::Mat img = kitti ? TestImage(376, 1241) : TestImage(188, 620);
+  for (auto _ : state) {
+    auto out = net.Infer(img);
+    benchmark::DoNotOptimize(out.depth.data);
+  }
+  state.SetLabel(std::string("town-depth 96x320 on ") + (kitti ? "1241x376" : "620x188"));
+}
+BENCHMARK(BM_TownNetworkInfer)->Arg(0)->Arg(1)->Unit(benchmark::kMillisecond)->UseRealTime();
+
 void BM_StereoSgbm(benchmark::State& state) {
   const cv::Mat left = TestImage(375, 1242);
   cv::Mat right;

@@ -5,7 +5,8 @@
 # --cap 80` scores it as written (metric) and with per-image median scaling; prints a Markdown table.
 #   bench/depth_networks.sh SEQ [WORK_DIR] [--gt GT_DIR]
 # MODEL (env) overrides the town network (default models/town-depth-96x320.onnx); INDOOR (env, a
-# folder) holds fastdepth-nyu.onnx and pydnetpp-matterport.onnx (default ../shared/models).
+# folder) holds fastdepth-nyu.onnx and pydnetpp-matterport.onnx (default ../shared/models; "none"
+# leaves them out).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SEQ=${1:?usage: bench/depth_networks.sh SEQ [WORK_DIR] [--gt GT_DIR]}
@@ -58,6 +59,7 @@ if [ -d "$SEQ/sequences/00/predicted_depth" ] || [ -d "$SEQ/predicted_depth" ]; 
   row predicted-none "as rendered" --depth predicted --scale none
   row predicted-ground "ground plane" --depth predicted --scale ground
 fi
+[ "$INDOOR" = none ] && exit 0
 for net in fastdepth-nyu pydnetpp-matterport; do
   [ -f "$INDOOR/$net.onnx" ] || { echo "| $net | missing: $INDOOR/$net.onnx | | | | | | | |"; continue; }
   row "$net-ground" "ground plane" --depth network --model "$INDOOR/$net.onnx" --scale ground

@@ -9,6 +9,8 @@
 namespace hsdslam::io {
 namespace {
 
+using hsdslam::testing::IoErrorOf;
+
 namespace fs = std::filesystem;
 constexpr Magic kMagic{'T', 'E', 'S', 'T', 'M', 'A', 'P', '1'};
 
@@ -20,17 +22,6 @@ std::vector<uint8_t> ReadBytes(const fs::path& p) {
 void WriteBytes(const fs::path& p, const std::vector<uint8_t>& b) {
   std::ofstream(p, std::ios::binary)
       .write(reinterpret_cast<const char*>(b.data()), static_cast<std::streamsize>(b.size()));
-}
-
-template <typename Fn>
-std::string IoErrorOf(Fn&& fn) {
-  try {
-    fn();
-  } catch (const IoError& e) {
-    return e.what();
-  }
-  ADD_FAILURE() << "no IoError thrown";
-  return "";
 }
 
 TEST(Fnv1a64, KnownValues) {

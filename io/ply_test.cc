@@ -11,20 +11,11 @@
 namespace hsdslam::io {
 namespace {
 
+using hsdslam::testing::IoErrorOf;
+
 namespace fs = std::filesystem;
 using testing::ReadText;
 using testing::WriteText;
-
-template <typename Fn>
-std::string IoErrorOf(Fn&& fn) {
-  try {
-    fn();
-  } catch (const IoError& e) {
-    return e.what();
-  }
-  ADD_FAILURE() << "no IoError thrown";
-  return "";
-}
 
 PointCloud TestCloud(size_t n) {
   PointCloud c;

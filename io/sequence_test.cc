@@ -9,18 +9,9 @@
 namespace hsdslam::io {
 namespace {
 
-namespace fs = std::filesystem;
+using hsdslam::testing::IoErrorOf;
 
-template <typename Fn>
-std::string IoErrorOf(Fn&& fn) {
-  try {
-    fn();
-  } catch (const IoError& e) {
-    return e.what();
-  }
-  ADD_FAILURE() << "no IoError thrown";
-  return "";
-}
+namespace fs = std::filesystem;
 
 // Ground truth on a 3-4-5 path with a gap: frames without a pose are skipped, not zero.
 class FakeSequence : public Sequence {

@@ -9,19 +9,10 @@
 namespace hsdslam::io {
 namespace {
 
+using hsdslam::testing::IoErrorOf;
+
 namespace fs = std::filesystem;
 using testing::WriteText;
-
-template <typename Fn>
-std::string IoErrorOf(Fn&& fn) {
-  try {
-    fn();
-  } catch (const IoError& e) {
-    return e.what();
-  }
-  ADD_FAILURE() << "no IoError thrown";
-  return "";
-}
 
 TEST(SevenScenes, RealSequence) {
   const fs::path dir = hsdslam::testing::SharedData("7scenes");

@@ -9,22 +9,11 @@
 namespace hsdslam::io {
 namespace {
 
+using hsdslam::testing::IoErrorOf;
+
 namespace fs = std::filesystem;
 using testing::ReadText;
 using testing::WriteText;
-
-// The message of the IoError that `fn` throws (fails the test when it throws nothing or
-// something else).
-template <typename Fn>
-std::string IoErrorOf(Fn&& fn) {
-  try {
-    fn();
-  } catch (const IoError& e) {
-    return e.what();
-  }
-  ADD_FAILURE() << "no IoError thrown";
-  return "";
-}
 
 TEST(TumRgbd, RealFreiburg1XyzFirst37) {
   const fs::path dir = hsdslam::testing::SharedData("tum-rgbd/rgbd_dataset_freiburg1_xyz_first37");

@@ -7,6 +7,8 @@
 
 #include <gtest/gtest.h>
 
+#include "io/error.h"
+
 namespace hsdslam::testing {
 
 // Sanitizer builds run several times slower; heavy system tests shrink their workload there while
@@ -40,6 +42,18 @@ inline std::filesystem::path TempDir(const std::string& tag) {
   std::filesystem::remove_all(dir);
   std::filesystem::create_directories(dir);
   return dir;
+}
+
+// The message of the io::IoError that `fn` throws; a test failure (and "") when it throws none.
+template <typename Fn>
+std::string IoErrorOf(Fn&& fn) {
+  try {
+    fn();
+  } catch (const io::IoError& e) {
+    return e.what();
+  }
+  ADD_FAILURE() << "no IoError thrown";
+  return "";
 }
 
 }  // namespace hsdslam::testing
