@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Hybrid-system benchmark: renders the `loop` preset at 620x188 (no LiDAR, no shadows), runs
-# `hsdslam run` on exact and on network-like depth (ground-plane scale) with loops + deformation,
+# `hsdslam run` on the shipped town network's depth (models/town-depth-96x320.onnx, metric), on
+# exact and on network-like depth (ground-plane scale) with loops + deformation,
 # loops without deformation, and no loops, and prints per run the hybrid and sparse-only ATE
 # (SE3), the loops as the dense side handled them, the surface accuracy of map.ply against the
 # rendered surface (`hsdslam eval-surface --max-dist 1`) and the median time per stage.
@@ -37,6 +38,8 @@ print(f"{name}: ATE hybrid {s['ate_se3_rmse_m']:.3f} m, sparse {s['sparse_ate_se
 PY
 }
 
+run net --depth network --model models/town-depth-96x320.onnx
+run net_noloops --depth network --model models/town-depth-96x320.onnx --no-loops
 run gt --depth gt
 run gt_nodeform --depth gt --no-deform
 run gt_noloops --depth gt --no-loops
