@@ -2,6 +2,7 @@
 // starts elsewhere on the mapped road, relocalises into it and reports poses in its frame.
 #include <gtest/gtest.h>
 
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -160,8 +161,14 @@ TEST_F(CliMap, RunContinuesTheSavedHybridMapOrLocalisesInIt) {
       EXPECT_EQ(h2["surfels"], h1["surfels"]);
       EXPECT_EQ(m2.map.size(), m1.map.size());
     } else {
-      // The drive past the mapped road adds surfels; the mapped part merges into the loaded ones.
-      EXPECT_GT(h2["surfels"].get<int>(), h1["surfels"].get<int>());
+      // The drive past the mapped road adds surfels (born after the load) and the loaded ones stay
+      // in the map (fusion may merge or cull some, so the total need not grow).
+      size_t born_after = 0, loaded = 0;
+      m2.map.ForEach([&](const dense::Surfel& s) { ++(s.t0 >= m1.now ? born_after : loaded); });
+      EXPECT_GT(born_after, 0u);
+      EXPECT_GT(loaded, 0u) << "the loaded surfels are part of the continued map";
+      std::printf("continued map: %zu loaded surfels kept of %zu, %zu new\n", loaded,
+                  m1.map.size(), born_after);
     }
     // Poses in the map's frame: where both runs went they agree without alignment.
     int common = 0;
