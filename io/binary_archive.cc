@@ -4,6 +4,7 @@
 #include <unistd.h>
 
 #include <cerrno>
+#include <cmath>
 #include <fstream>
 #include <system_error>
 
@@ -63,6 +64,23 @@ uint64_t ByteReader::GetCount(size_t min_record_bytes, const char* what, uint64_
          std::to_string(remaining()) + " bytes left");
   }
   return count;
+}
+
+void PutPose(ByteWriter& w, const geometry::SE3& T) {
+  const Eigen::Vector4d q = T.Rotation().Quaternion().coeffs();
+  for (int i = 0; i < 4; ++i) w.Put<double>(q[i]);
+  for (int i = 0; i < 3; ++i) w.Put<double>(T.Translation()[i]);
+}
+
+geometry::SE3 GetPose(ByteReader& r) {
+  Eigen::Vector4d q;
+  Eigen::Vector3d t;
+  for (int i = 0; i < 4; ++i) q[i] = r.Get<double>();
+  if (!q.allFinite()) r.Fail("non-finite vector");
+  if (std::abs(q.norm() - 1.0) > 1e-9) r.Fail("pose rotation is not a unit quaternion");
+  for (int i = 0; i < 3; ++i) t[i] = r.Get<double>();
+  if (!t.allFinite()) r.Fail("non-finite vector");
+  return {geometry::SO3::FromUnitQuaternion(Eigen::Quaterniond(q)), t};
 }
 
 void ByteReader::ExpectEnd() const {

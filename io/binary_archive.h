@@ -13,6 +13,7 @@
 #include <type_traits>
 #include <vector>
 
+#include "geometry/se3.h"
 #include "io/error.h"
 
 namespace hsdslam::io {
@@ -70,6 +71,11 @@ class ByteReader {
   std::filesystem::path file_;
   size_t pos_ = 0;
 };
+
+// A pose as 7 f64: the unit quaternion (x, y, z, w), then the translation. GetPose fails (IoError)
+// on non-finite values or a quaternion that is not of unit length.
+void PutPose(ByteWriter& w, const geometry::SE3& T);
+geometry::SE3 GetPose(ByteReader& r);
 
 using Magic = std::array<char, 8>;
 

@@ -421,8 +421,7 @@ void HybridSlam::SaveMap(const std::filesystem::path& dir) const {
   dense::SaveSurfelMap(dir / "surfels.map", dense_->map(), dense_->frames());
   io::ByteWriter w;
   w.Put<uint8_t>(worlds_tied_ ? 1 : 0);
-  for (int i = 0; i < 4; ++i) w.Put(T_dense_sparse_.Rotation().Quaternion().coeffs()[i]);
-  for (int i = 0; i < 3; ++i) w.Put(T_dense_sparse_.Translation()[i]);
+  io::PutPose(w, T_dense_sparse_);
   io::WriteArchive(dir / "hybrid.map", kWorldTieMagic, kWorldTieVersion, w.bytes());
 }
 
@@ -436,20 +435,14 @@ void HybridSlam::LoadMap(const std::filesystem::path& dir, bool localize) {
   const std::vector<uint8_t> payload = io::ReadArchive(tie_file, kWorldTieMagic, kWorldTieVersion);
   io::ByteReader r(payload, tie_file);
   const bool tied = r.Get<uint8_t>() != 0;
-  Eigen::Vector4d q;
-  geometry::Vec3 t;
-  for (int i = 0; i < 4; ++i) q[i] = r.Get<double>();
-  for (int i = 0; i < 3; ++i) t[i] = r.Get<double>();
+  const geometry::SE3 T_dense_sparse = io::GetPose(r);
   r.ExpectEnd();
-  if (!q.allFinite() || std::abs(q.norm() - 1.0) > 1e-6 || !t.allFinite()) {
-    throw io::IoError(tie_file, "not a valid pose between the dense and the sparse world");
-  }
   sparse_->LoadMap(dir / "sparse.map", localize);
   if (options_.mode != HybridMode::kSparse) {
     dense::LoadedSurfelMap loaded = dense::LoadSurfelMap(dir / "surfels.map");
     dense_->ContinueFrom(std::move(loaded.map), loaded.now, localize);
   }
-  T_dense_sparse_ = geometry::SE3(geometry::SO3::FromUnitQuaternion(Eigen::Quaterniond(q)), t);
+  T_dense_sparse_ = T_dense_sparse;
   worlds_tied_ = tied;
   for (const sparse::KeyFramePose& k : sparse_->KeyFramePoses()) loaded_keyframes_.insert(k.id);
 }

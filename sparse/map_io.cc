@@ -68,18 +68,6 @@ Eigen::Matrix<double, N, 1> GetVec(io::ByteReader& r) {
   return v;
 }
 
-void PutPose(io::ByteWriter& w, const geometry::SE3& T) {
-  PutVec<4>(w, T.Rotation().Quaternion().coeffs());
-  PutVec<3>(w, T.Translation());
-}
-
-geometry::SE3 GetPose(io::ByteReader& r) {
-  const Eigen::Vector4d q = GetVec<4>(r);
-  if (std::abs(q.norm() - 1.0) > 1e-9) r.Fail("pose rotation is not a unit quaternion");
-  const Eigen::Vector3d t = GetVec<3>(r);
-  return {geometry::SO3::FromUnitQuaternion(Eigen::Quaterniond(q)), t};
-}
-
 }  // namespace
 
 // Reads and writes the private state of keyframes, points and the map (friend of all three).
