@@ -85,6 +85,7 @@ void MarkDepthNoiseFromSource(DenseSlamOptions* options) {
 }
 
 void DenseSlamOptions::Check() const {
+  local_loop.Check();
   map.Check();
   preprocess.Check();
   fusion.Check();
@@ -110,6 +111,7 @@ DenseSlam::DenseSlam(const geometry::PinholeCamera& camera, DenseSlamOptions opt
       options_(options),
       tracker_(options.tracker),
       refiner_(RefinerOptions(options)),
+      loop_registrar_(LocalLoopTrackerOptions(options.tracker, options.local_loop)),
       map_(options.map) {
   options_.Check();
   if (auto why = camera_.Validate()) {
@@ -197,7 +199,8 @@ TrackingResult DenseSlam::TrackWithFallbacks(const InputFrame& input,
 }
 
 DenseFrameResult DenseSlam::Process(const cv::Mat& image, const cv::Mat& depth,
-                                    const std::optional<geometry::SE3>& T_world_init, bool track) {
+                                    const std::optional<geometry::SE3>& T_world_init, bool track,
+                                    bool try_local_loop) {
   DenseFrameResult res;
   res.frame = frame_;
   if (options_.skip_repeated_depth && map_.size() > 0 && SameBits(depth, last_depth_)) {
@@ -246,6 +249,9 @@ DenseFrameResult DenseSlam::Process(const cv::Mat& image, const cv::Mat& depth,
                            (options_.fuse_at_caller_pose || !track) && input.valid_pixels > 0;
   if (fuse_anyway) res.T_world_cam = *T_world_init;
 
+  const bool loop_frame = options_.local_loop.enabled && try_local_loop && !localize_ &&
+                          map_.size() > 0 && frame_ % options_.local_loop.every_n_frames == 0;
+  if ((res.tracked || fuse_anyway) && loop_frame) TryLocalLoop(&res);
   if (res.tracked || fuse_anyway) FuseAndPredict(input, &res);
   res.surfels = map_.size();
   ++frame_;
@@ -300,16 +306,63 @@ void DenseSlam::PlaceInLoadedMap(const geometry::SE3& T_world_cam) {
     po.mode = TimeFilter::kAll;
     po.max_depth = options_.prediction_max_depth;
     predictor_.Predict(map_, camera_, T_world_cam, frame_, po, &index_map_);
-    std::vector<SurfelHandle> seen = index_map_.index;
-    std::sort(seen.begin(), seen.end());
-    seen.erase(std::unique(seen.begin(), seen.end()), seen.end());
-    for (SurfelHandle h : seen) {
-      if (h == kNoSurfel) continue;
-      map_.Mutable(h).t = frame_;
-      map_.NoteUpdated(h);
-    }
+    ReactivateSeen(index_map_, frame_, &map_);
   }
   PredictForTracking(T_world_cam);
+}
+
+void DenseSlam::TryLocalLoop(DenseFrameResult* res) {
+  const auto t0 = std::chrono::steady_clock::now();
+  const LocalLoopOptions& lo = options_.local_loop;
+  LocalLoopResult& r = res->local_loop;
+  const geometry::SE3 T = res->T_world_cam;
+  PredictionOptions po;
+  po.max_depth = options_.prediction_max_depth;
+  po.mode = TimeFilter::kInactive;
+  predictor_.Predict(map_, camera_, T, frame_, po, &inactive_prediction_);
+  const double pixels = static_cast<double>(camera_.width()) * camera_.height();
+  r.inactive_coverage = static_cast<double>(inactive_prediction_.ValidPixels()) / pixels;
+  r.outcome = LocalLoopOutcome::kNoInactiveModel;
+  if (r.inactive_coverage < lo.min_inactive_coverage) {
+    r.ms = MsSince(t0);
+    return;
+  }
+  po.mode = TimeFilter::kActive;
+  predictor_.Predict(map_, camera_, T, frame_, po, &index_map_);  // refreshed again for fusion
+  const InputFrame active = PredictionAsInput(index_map_, camera_, options_.preprocess);
+  r.registration = loop_registrar_.Track(active, inactive_prediction_, T, T, camera_);
+  r.outcome = LocalLoopOutcome::kRegistrationFailed;
+  r.detail = r.registration.failure;
+  if (!r.registration.ok) {
+    r.ms = MsSince(t0);
+    return;
+  }
+  const std::vector<DeformationConstraint> constraints =
+      LocalLoopConstraints(index_map_, inactive_prediction_, T, r.registration.T_world_cam, frame_,
+                           lo.grid_step_px, &r.correction_m);
+  r.constraints = constraints.size() / 2;
+  r.detail.clear();
+  if (r.correction_m >= lo.min_correction_m) {
+    auto graph = std::make_shared<DeformationGraph>(lo.graph);
+    graph->SampleFromMap(map_);  // the map has surfels in view, so more than k + 1
+    r.deformation = graph->Optimize(constraints);
+    if (!r.deformation.accepted) {
+      r.outcome = LocalLoopOutcome::kRejected;
+      r.detail = r.deformation.reason;
+      r.ms = MsSince(t0);
+      return;
+    }
+    // Handles go stale once the bend re-buckets the surfels: reactivate first.
+    r.reactivated = ReactivateSeen(inactive_prediction_, frame_, &map_);
+    Deform(*graph);
+    res->T_world_cam = r.registration.T_world_cam;
+    res->local_loop_graph = std::move(graph);
+    r.outcome = LocalLoopOutcome::kDeformed;
+  } else {
+    r.reactivated = ReactivateSeen(inactive_prediction_, frame_, &map_);
+    r.outcome = LocalLoopOutcome::kAligned;
+  }
+  r.ms = MsSince(t0);
 }
 
 void DenseSlam::Deform(const DeformationGraph& graph) {

@@ -3,6 +3,7 @@
 // RGB-D frames and an optional initial pose and returns the refined pose.
 #pragma once
 
+#include <memory>
 #include <opencv2/core.hpp>
 #include <optional>
 #include <string>
@@ -10,6 +11,7 @@
 #include "dense/deformation_graph.h"
 #include "dense/frame_to_model_tracker.h"
 #include "dense/fusion.h"
+#include "dense/local_loop.h"
 #include "dense/prediction.h"
 #include "dense/surfel_map.h"
 #include "geometry/pinhole_camera.h"
@@ -52,6 +54,8 @@ struct DenseSlamOptions {
   // A caller's pose is replaced by the aligned one only when the alignment does not raise the
   // joint cost of the caller's pose (TrackerOptions::require_lower_cost; the hybrid system).
   bool refine_only_if_lower_cost = false;
+  // ElasticFusion's local loop closure (dense/local_loop.h), tried after tracking, before fusion.
+  LocalLoopOptions local_loop;
   void Check() const;
 };
 
@@ -85,6 +89,9 @@ struct DenseFrameResult {
   double ms_preprocess = 0, ms_tracking = 0, ms_fusion = 0, ms_prediction = 0;
   size_t surfels = 0;
   size_t surfels_in_view = 0;  // visited by the tracking prediction
+  LocalLoopResult local_loop;
+  // The graph of a local loop that bent the map (kDeformed), for the caller's own poses.
+  std::shared_ptr<const DeformationGraph> local_loop_graph;
 };
 
 class DenseSlam {
@@ -98,7 +105,7 @@ class DenseSlam {
   // hybrid system's mode O).
   DenseFrameResult Process(const cv::Mat& image, const cv::Mat& depth,
                            const std::optional<geometry::SE3>& T_world_init = std::nullopt,
-                           bool track = true);
+                           bool track = true, bool try_local_loop = true);
 
   // Bends the map (every surfel by its init time) and the last tracked pose with an optimised
   // deformation graph, then re-renders the tracking model (a loop closure).
@@ -127,6 +134,9 @@ class DenseSlam {
   // The caller's first pose in a loaded map: reactivate what it sees (unless localizing) and
   // render the tracking model there.
   void PlaceInLoadedMap(const geometry::SE3& T_world_cam);
+  // Registers the active model against the inactive one at res->T_world_cam; an accepted loop
+  // bends the map (and moves res->T_world_cam) or reactivates the old surfels.
+  void TryLocalLoop(DenseFrameResult* res);
   // Fuses a tracked (or caller-placed) frame and renders the tracking model at its pose.
   void FuseAndPredict(const InputFrame& input, DenseFrameResult* res);
   bool UseVelocity() const;
@@ -141,6 +151,7 @@ class DenseSlam {
   DenseSlamOptions options_;
   FrameToModelTracker tracker_;
   FrameToModelTracker refiner_;  // for a caller's pose (see refine_only_if_lower_cost)
+  FrameToModelTracker loop_registrar_;  // active to inactive model (local loops)
   SurfelMap map_;
   int frame_ = 0;
   int fused_frames_ = 0;
@@ -155,6 +166,7 @@ class DenseSlam {
   // Splat buffers reused from frame to frame (fresh ones cost page faults on every frame).
   Predictor predictor_;
   ModelPrediction index_map_;  // all active surfels at the tracked pose, for fusion
+  ModelPrediction inactive_prediction_;  // local loops: the old surface in view
 };
 
 }  // namespace hsdslam::dense

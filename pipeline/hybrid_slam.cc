@@ -107,6 +107,8 @@ std::string PoseReasonName(PoseReason r) {
       return "awaiting-map";
     case PoseReason::kTied:
       return "worlds-tied";
+    case PoseReason::kLocalLoop:
+      return "local-loop";
   }
   return "unknown";
 }
@@ -170,6 +172,10 @@ HybridSlam::HybridSlam(const geometry::PinholeCamera& camera, double baseline,
                        HybridSlamOptions options)
     : options_(std::move(options)), camera_(camera) {
   options_.Check();
+  // Local loops bend the map: only the modes whose loops may do so try them.
+  const bool loops_bend = options_.deform_on_loops &&
+                          (options_.mode == HybridMode::kHL || options_.mode == HybridMode::kDense);
+  if (!loops_bend) options_.dense.local_loop.enabled = false;
   dense_ = std::make_unique<dense::DenseSlam>(camera, options_.dense);
   sparse_ = std::make_unique<sparse::SparseSlam>(camera, baseline, std::move(vocabulary),
                                                  options_.sparse);
@@ -257,7 +263,7 @@ HybridFrameResult HybridSlam::Process(const cv::Mat& image, const cv::Mat& gray,
   // No depth at all: the dense side sees an empty frame (it neither tracks nor fuses it).
   const cv::Mat dense_depth = depth.empty() ? cv::Mat::zeros(gray.size(), CV_32FC1) : depth;
   t0 = std::chrono::steady_clock::now();
-  ProcessDense(image, dense_depth, &res);
+  ProcessDense(image, dense_depth, res.loops_applied == 0, &res);
   res.ms_dense = MsSince(t0);
 
   if (res.sparse.T_world_cam) {
@@ -282,7 +288,8 @@ void HybridSlam::ProcessSparseOnly(HybridFrameResult* res) {
   }
 }
 
-void HybridSlam::ProcessDense(const cv::Mat& image, const cv::Mat& depth, HybridFrameResult* res) {
+void HybridSlam::ProcessDense(const cv::Mat& image, const cv::Mat& depth, bool try_local_loop,
+                              HybridFrameResult* res) {
   const HybridMode mode = options_.mode;
   const bool has_map = dense_->map().size() > 0;
   // The sparse tracker's first pose after the dense map began (a late start): tie the worlds at
@@ -293,8 +300,10 @@ void HybridSlam::ProcessDense(const cv::Mat& image, const cv::Mat& depth, Hybrid
 
   std::optional<geometry::SE3> init;
   if (res->sparse.T_world_cam && !tie_now) init = T_dense_sparse_ * *res->sparse.T_world_cam;
-  res->dense = dense_->Process(image, depth, init, /*track=*/mode != HybridMode::kO);
+  res->dense =
+      dense_->Process(image, depth, init, /*track=*/mode != HybridMode::kO, try_local_loop);
   const dense::DenseFrameResult& d = res->dense;
+  if (d.local_loop_graph) FollowLocalLoop(*d.local_loop_graph, res);
   if (tie_now) {
     T_dense_sparse_ = d.T_world_cam * res->sparse.T_world_cam->Inverse();
     worlds_tied_ = true;
@@ -308,6 +317,11 @@ void HybridSlam::ProcessDense(const cv::Mat& image, const cv::Mat& depth, Hybrid
                        : mode == HybridMode::kDense ? PoseReason::kModeDense
                                                     : PoseReason::kSparseLost;
     if (!has_map && d.tracked) res->pose_reason = PoseReason::kFirstFrame;
+    return;
+  }
+  if (d.local_loop_graph) {  // the map was bent onto an older pass: the pose moved with it
+    res->pose_source = PoseSource::kDense;
+    res->pose_reason = PoseReason::kLocalLoop;
     return;
   }
   if (d.tracked && has_map && mode != HybridMode::kO) {
@@ -329,6 +343,17 @@ void HybridSlam::ProcessDense(const cv::Mat& image, const cv::Mat& depth, Hybrid
     res->pose_reason = PoseReason::kNoDepth;
   } else {
     res->pose_reason = PoseReason::kTrackingFailed;
+  }
+}
+
+void HybridSlam::FollowLocalLoop(const dense::DeformationGraph& graph, HybridFrameResult* res) {
+  for (HybridFrameResult& r : results_) r.T_world_cam = graph.DeformPose(r.T_world_cam, r.dense.frame);
+  for (auto& [frame, s] : keyframe_samples_) {
+    s.T_dense_cam = graph.DeformPose(s.T_dense_cam, s.dense_time);
+  }
+  // The sparse world did not move: later sparse poses must land where the bent map now is.
+  if (res->sparse.T_world_cam && worlds_tied_) {
+    T_dense_sparse_ = res->dense.T_world_cam * res->sparse.T_world_cam->Inverse();
   }
 }
 

@@ -106,6 +106,7 @@ enum class PoseReason {
   kSparseLost,      // the sparse tracker had no pose: dense tracking carried on alone
   kTied,            // the sparse tracker's first pose (late start): the worlds were tied here
   kAwaitingMap,     // a loaded map: no sparse pose in it yet (relocalisation), nothing fused
+  kLocalLoop,       // a dense local loop bent the map onto an older pass; the pose moved with it
 };
 std::string PoseReasonName(PoseReason r);
 
@@ -181,7 +182,10 @@ class HybridSlam {
   // frames (a loop correction that was not, or could not be, applied to the map).
   void Reanchor(const geometry::SE3& T_sparse_cam_now);
   // The dense half of a frame, and which pose the frame gets (see PoseSource, PoseReason).
-  void ProcessDense(const cv::Mat& image, const cv::Mat& depth, HybridFrameResult* res);
+  void ProcessDense(const cv::Mat& image, const cv::Mat& depth, bool try_local_loop,
+                    HybridFrameResult* res);
+  // A dense local loop bent the map: bend the poses kept so far with it and re-tie the worlds.
+  void FollowLocalLoop(const dense::DeformationGraph& graph, HybridFrameResult* res);
   // Mode sparse: the sparse pose, or the last one.
   void ProcessSparseOnly(HybridFrameResult* res);
   std::vector<Eigen::Vector3d> SampleDepth(const cv::Mat& depth) const;

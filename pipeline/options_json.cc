@@ -52,16 +52,20 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(TrackerOptions, iterations, convergence_eps, 
                                    filtered_live_vertices, min_inlier_fraction, min_inlier_share,
                                    max_icp_rms_sigma, require_lower_cost, max_cov_diag,
                                    max_translation_jump_m, max_rotation_jump_deg)
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(DeformationGraphOptions, k, node_every_n_surfels, max_nodes,
+                                   candidate_window, w_rot, w_reg, w_con, max_iterations,
+                                   num_threads, min_mean_error_before, max_mean_error_after,
+                                   max_relative_error_after, max_total_cost_after)
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(LocalLoopOptions, enabled, every_n_frames,
+                                   min_inactive_coverage, min_inlier_fraction, max_icp_rms_sigma,
+                                   max_cov_diag, max_translation_m, max_rotation_deg, grid_step_px,
+                                   w_rgb, min_correction_m, graph)
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(DenseSlamOptions, map, preprocess, fusion, tracker,
                                    prediction_max_depth, stable_tracking_coverage,
                                    constant_velocity_prior, retry_from_previous_pose,
                                    bootstrap_forward_step_m, bootstrap_forward_steps,
                                    max_frames_extrapolated, skip_repeated_depth,
-                                   fuse_at_caller_pose, refine_only_if_lower_cost)
-NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(DeformationGraphOptions, k, node_every_n_surfels, max_nodes,
-                                   candidate_window, w_rot, w_reg, w_con, max_iterations,
-                                   num_threads, min_mean_error_before, max_mean_error_after,
-                                   max_relative_error_after, max_total_cost_after)
+                                   fuse_at_caller_pose, refine_only_if_lower_cost, local_loop)
 }  // namespace hsdslam::dense
 
 namespace hsdslam::depth {
@@ -189,7 +193,8 @@ static_assert(sizeof(hsdslam::dense::SurfelMapOptions) == 12, "a field was added
 static_assert(sizeof(hsdslam::dense::PreprocessOptions) == 20, "a field was added: list it above");
 static_assert(sizeof(hsdslam::dense::FusionOptions) == 80, "a field was added: list it above");
 static_assert(sizeof(hsdslam::dense::TrackerOptions) == 136, "a field was added: list it above");
-static_assert(sizeof(hsdslam::dense::DenseSlamOptions) == 280, "a field was added: list it above");
+static_assert(sizeof(hsdslam::dense::DenseSlamOptions) == 416, "a field was added: list it above");
+static_assert(sizeof(hsdslam::dense::LocalLoopOptions) == 136, "a field was added: list it above");
 static_assert(sizeof(hsdslam::dense::DeformationGraphOptions) == 80,
               "a field was added: list it above");
 static_assert(sizeof(hsdslam::depth::OnnxDepthOptions) == 232, "a field was added: list it above");
@@ -199,5 +204,5 @@ static_assert(sizeof(hsdslam::depth::ScaleRecoveryOptions) == 112,
               "a field was added: list it above");
 static_assert(sizeof(hsdslam::depth::DepthSourceOptions) == 520,
               "a field was added: list it above");
-static_assert(sizeof(hsdslam::pipeline::HybridSlamOptions) == 688,
+static_assert(sizeof(hsdslam::pipeline::HybridSlamOptions) == 824,
               "a field was added: list it above");

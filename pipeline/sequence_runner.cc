@@ -7,6 +7,7 @@
 #include <chrono>
 #include <cmath>
 #include <fstream>
+#include <future>
 #include <limits>
 #include <map>
 #include <stdexcept>
@@ -193,11 +194,12 @@ struct Inputs {
   std::optional<io::Frame> frame;
   cv::Mat depth;
   double load_ms = 0, depth_ms = 0;
+  std::vector<std::string> warnings;
 };
 
-Inputs LoadInputs(const io::Sequence& seq, depth::DepthSource& source, size_t i,
-                  std::vector<std::string>* warnings) {
+Inputs LoadInputs(const io::Sequence& seq, depth::DepthSource& source, size_t i) {
   Inputs in;
+  std::vector<std::string>* warnings = &in.warnings;
   auto t0 = Clock::now();
   try {
     in.frame = seq.LoadFrame(i, source.Needs());  // decode only what the depth source reads
@@ -219,12 +221,42 @@ Inputs LoadInputs(const io::Sequence& seq, depth::DepthSource& source, size_t i,
   return in;
 }
 
+// Loads the frames of a range one ahead of the system on a second thread, so that decoding
+// and depth overlap processing (or its waits for the back end). One load at a time, in frame
+// order: the depth source sees the same calls in the same order as without it.
+class Prefetcher {
+ public:
+  Prefetcher(const io::Sequence& seq, depth::DepthSource& source, size_t end, bool ahead)
+      : seq_(seq), source_(source), end_(end), ahead_(ahead) {}
+  ~Prefetcher() {
+    if (pending_.valid()) pending_.wait();  // the source outlives no load of ours
+  }
+  Prefetcher(const Prefetcher&) = delete;
+  Prefetcher& operator=(const Prefetcher&) = delete;
+
+  // The inputs of frame `i`, which must be the next frame of the range.
+  Inputs Take(size_t i) {
+    Inputs in = pending_.valid() ? pending_.get() : LoadInputs(seq_, source_, i);
+    if (ahead_ && i + 1 < end_) {
+      pending_ = std::async(std::launch::async, LoadInputs, std::cref(seq_), std::ref(source_),
+                            i + 1);
+    }
+    return in;
+  }
+
+ private:
+  const io::Sequence& seq_;
+  depth::DepthSource& source_;
+  size_t end_;
+  bool ahead_;
+  std::future<Inputs> pending_;
+};
+
 // Runs frame i through the system; writes its frames.csv row and its online pose, both flushed.
-void ProcessFrame(const io::Sequence& seq, depth::DepthSource& source, SlamSystem& system, size_t i,
-                  RunLog* log, std::ofstream& frames_csv, std::ofstream& online) {
+void ProcessFrame(Inputs in, SlamSystem& system, size_t i, const io::Sequence& seq, RunLog* log,
+                  std::ofstream& frames_csv, std::ofstream& online) {
   ++log->processed;
-  std::vector<std::string> warnings;
-  const Inputs in = LoadInputs(seq, source, i, &warnings);
+  std::vector<std::string> warnings = std::move(in.warnings);
   FrameReport report;
   report.status = FrameStatus::kSkipped;
   if (in.frame) {
@@ -262,9 +294,10 @@ bool RunFrames(const io::Sequence& seq, depth::DepthSource& source, SlamSystem& 
   std::ofstream online = OpenOutput(options.out / "trajectory_online.tum");
   const size_t n = end - options.first;
   int last_decile = 0;
+  Prefetcher loader(seq, source, end, options.prefetch);
   for (size_t i = options.first; i < end; ++i) {
     if (stop != nullptr && stop->load()) return false;
-    ProcessFrame(seq, source, system, i, log, frames_csv, online);
+    ProcessFrame(loader.Take(i), system, i, seq, log, frames_csv, online);
     const size_t done = i + 1 - options.first;
     if (options.refresh_every > 0 && done % options.refresh_every == 0 && options.on_refresh) {
       options.on_refresh(done);

@@ -84,6 +84,9 @@ struct SequenceRunnerOptions {
   size_t first = 0;
   size_t frames = 0;               // 0: to the end of the sequence
   bool progress = true;            // a progress line on stderr every 10 %
+  // Load and compute the depth of the next frame on a second thread while the system processes
+  // this one. The outputs are the same either way (the depth source is called in frame order).
+  bool prefetch = true;
   std::filesystem::path save_map;  // folder the maps are saved to at the end (empty: none)
   std::filesystem::path load_map;  // folder of maps to continue from (empty: a new map)
   bool localize = false;           // track against the loaded map without changing it

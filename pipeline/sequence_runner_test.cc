@@ -2,11 +2,14 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <fstream>
 #include <limits>
 #include <set>
 #include <sstream>
+#include <thread>
 
 #include "io/error.h"
 #include "io/trajectory.h"
@@ -243,6 +246,59 @@ TEST(SequenceRunner, CallsTheRefreshHookEveryNFramesWithTheRowsWritten) {
   SequenceRunner(seq, depth, options).Run(system);
   EXPECT_EQ(calls, (std::vector<size_t>{4, 8}));
   EXPECT_EQ(rows, (std::vector<size_t>{5, 9}));
+}
+
+// Records the order of its calls and how many ran at once.
+class CountingDepth : public FaultyDepth {
+ public:
+  std::vector<size_t> order;
+  int most_at_once = 0;
+  depth::DepthMap ComputeFrame(const io::Sequence& seq, const io::Frame& f) override {
+    const int now = ++in_flight_;
+    most_at_once = std::max(most_at_once, now);
+    std::this_thread::sleep_for(std::chrono::milliseconds(2));  // a load the system can overlap
+    order.push_back(f.index);
+    struct Leave {
+      std::atomic<int>& n;
+      ~Leave() { --n; }
+    } leave{in_flight_};  // also when the base throws (a missing file)
+    return FaultyDepth::ComputeFrame(seq, f);
+  }
+
+ private:
+  std::atomic<int> in_flight_{0};
+};
+
+TEST(SequenceRunner, PrefetchingTheNextFrameChangesNoOutput) {
+  std::vector<std::vector<std::string>> rows;
+  for (const bool prefetch : {false, true}) {
+    const fs::path out = testing::TempDir(prefetch ? "ahead" : "inline");
+    FakeSequence seq(12, {5});
+    CountingDepth depth;
+    depth.missing = {2};
+    depth.non_finite = {7};
+    FakeSystem system;
+    SequenceRunnerOptions options = Options(out);
+    options.prefetch = prefetch;
+    const nlohmann::json s = SequenceRunner(seq, depth, options).Run(system);
+    EXPECT_EQ(depth.order, (std::vector<size_t>{0, 1, 2, 3, 4, 6, 7, 8, 9, 10, 11}));
+    EXPECT_EQ(depth.most_at_once, 1);
+    EXPECT_EQ(system.depth_ok.size(), 11u);
+    EXPECT_EQ(s["warnings"]["depth"].get<int>(), 2);
+    EXPECT_EQ(s["warnings"]["unreadable"].get<int>(), 1);
+    std::vector<std::string> frames;
+    for (const std::string& l : Lines(out / "frames.csv")) {  // the 4 timing columns left out
+      std::vector<std::string> cells;
+      std::stringstream row(l);
+      for (std::string c; std::getline(row, c, ',');) cells.push_back(c);
+      cells.erase(cells.begin() + 3, cells.begin() + std::min<std::ptrdiff_t>(7, cells.size()));
+      std::string joined;
+      for (const std::string& c : cells) joined += c + ",";
+      frames.push_back(joined);
+    }
+    rows.push_back(frames);
+  }
+  EXPECT_EQ(rows[0], rows[1]);
 }
 
 TEST(SequenceRunner, RejectsABadRange) {

@@ -394,7 +394,12 @@ std::vector<std::string> HybridSystem::Columns() const {
           "dense_fusion_ms",
           "loop_ms",
           "surfels",
-          "dense_failure"};
+          "dense_failure",
+          "local_loop",
+          "local_loop_ms",
+          "local_loop_inactive_share",
+          "local_loop_max_cov_diag",
+          "local_loop_correction_m"};
 }
 
 FrameReport HybridSystem::Process(const io::Frame& frame, const cv::Mat& depth) {
@@ -429,7 +434,21 @@ FrameReport HybridSystem::Process(const io::Frame& frame, const cv::Mat& depth) 
                  Ms(d.ms_fusion),
                  Ms(r.ms_loop),
                  std::to_string(d.surfels),
-                 dense::TrackingFailureName(d.tracking.why)};
+                 dense::TrackingFailureName(d.tracking.why),
+                 dense::LocalLoopOutcomeName(d.local_loop.outcome),
+                 Ms(d.local_loop.ms),
+                 fmt::format("{:.3f}", d.local_loop.inactive_coverage),
+                 fmt::format("{:.3g}", d.local_loop.registration.max_cov_diag),
+                 fmt::format("{:.4f}", d.local_loop.correction_m)};
+  if (d.local_loop.outcome != dense::LocalLoopOutcome::kNotTried) {
+    std::string key = dense::LocalLoopOutcomeName(d.local_loop.outcome);
+    if (d.local_loop.outcome == dense::LocalLoopOutcome::kRegistrationFailed) {
+      key += ": " + dense::TrackingFailureName(d.local_loop.registration.why);
+    } else if (d.local_loop.outcome == dense::LocalLoopOutcome::kRejected) {
+      key += ": " + d.local_loop.detail.substr(0, d.local_loop.detail.find(':'));
+    }
+    ++local_loops_[key];
+  }
   return rep;
 }
 
@@ -483,6 +502,7 @@ void HybridSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) co
   s["surfels"] = slam_.map().size();
   s["stable_surfels"] = cloud.size();
   s["loops"] = loops;
+  s["local_loops"] = local_loops_;  // outcome per frame it was tried on
   s["median_ms"] = {{"sparse", io::Median(t_sparse_)},
                     {"dense", io::Median(t_dense_)},
                     {"total", io::Median(t_total_)}};

@@ -105,6 +105,7 @@ class HybridSystem : public SlamSystem {
   RenderOutputs render_;
   std::map<size_t, FrameStatus> status_;  // by frame index
   std::map<std::string, size_t> reasons_;
+  std::map<std::string, size_t> local_loops_;  // dense local-loop outcomes
   std::map<std::string, size_t> sources_, states_;
   std::vector<double> t_sparse_, t_dense_, t_total_;
 };

@@ -34,6 +34,7 @@ struct RunArgs {
   float w_rgb = dense::TrackerOptions{}.w_rgb;  // ICP only by default (TrackerOptions::w_rgb)
   int node_every = pipeline::LoopDeformationOptions().node_every_n_surfels;
   bool no_deform = false;
+  bool local_loops = false;
   bool no_render = false;
   SparseCliOptions sparse;
   DepthCliOptions depth;
@@ -60,6 +61,7 @@ nlohmann::json HybridConfig(const RunArgs& args, const io::Sequence& seq) {
   options.dense.map.c_stable = args.c_stable;
   options.deform_on_loops = !args.no_deform;
   options.deformation.node_every_n_surfels = args.node_every;
+  options.dense.local_loop.enabled = args.local_loops;
   return {{"command", "run"},
           {"first", args.sparse.first},
           {"frames", args.sparse.frames},
@@ -135,6 +137,10 @@ void AddRunCommand(CLI::App& app) {
       ->capture_default_str();
   sub->add_flag("--no-deform", args->no_deform,
                 "Sparse loops correct the trajectory but do not bend the dense map");
+  sub->add_flag("--local-loops", args->local_loops,
+                "Modes H+L and dense: try ElasticFusion's local loop closure (active against "
+                "inactive model) on frames without a sparse loop (off by default: it made the "
+                "default loop's map worse, docs/BENCHMARKS.md)");
   sub->add_flag("--no-render", args->no_render, "Do not write the PNG renders");
   AddConfigOptions(*sub, args->config);
   AddMapCliOptions(*sub, args->maps, true);
