@@ -123,10 +123,16 @@ DenseSlam::DenseSlam(const geometry::PinholeCamera& camera, DenseSlamOptions opt
   }
 }
 
-void DenseSlam::PredictForTracking(const geometry::SE3& T_world_cam) {
+PredictionOptions DenseSlam::Prediction(TimeFilter mode) const {
   PredictionOptions po;
-  po.mode = localize_ ? TimeFilter::kAll : TimeFilter::kActive;  // a loaded map is all "seen"
+  po.mode = mode;
   po.max_depth = options_.prediction_max_depth;
+  return po;
+}
+
+void DenseSlam::PredictForTracking(const geometry::SE3& T_world_cam) {
+  // A loaded map is all "seen".
+  PredictionOptions po = Prediction(localize_ ? TimeFilter::kAll : TimeFilter::kActive);
   if (options_.stable_tracking_coverage > 0.0f) {
     po.min_confidence = options_.map.c_stable;
     predictor_.Predict(map_, camera_, T_world_cam, frame_, po, &last_prediction_);
@@ -259,13 +265,15 @@ DenseFrameResult DenseSlam::Process(const cv::Mat& image, const cv::Mat& depth,
 }
 
 void DenseSlam::FuseAndPredict(const InputFrame& input, DenseFrameResult* res) {
+  const bool index_map_current = index_map_current_;
+  index_map_current_ = false;
   if (!localize_) {
     // Fusion needs the index map of all active surfels at the tracked pose.
     auto t0 = std::chrono::steady_clock::now();
-    PredictionOptions po;
-    po.mode = TimeFilter::kActive;
-    po.max_depth = options_.prediction_max_depth;
-    predictor_.Predict(map_, camera_, res->T_world_cam, frame_, po, &index_map_);
+    if (!index_map_current) {
+      predictor_.Predict(map_, camera_, res->T_world_cam, frame_,
+                         Prediction(TimeFilter::kActive), &index_map_);
+    }
     res->ms_prediction += MsSince(t0);
     t0 = std::chrono::steady_clock::now();
     res->fusion = Fuse(map_, input, index_map_, camera_, res->T_world_cam, frame_, options_.fusion);
@@ -302,10 +310,8 @@ void DenseSlam::PlaceInLoadedMap(const geometry::SE3& T_world_cam) {
   awaiting_placement_ = false;
   T_world_last_ = T_world_cam;
   if (!localize_) {
-    PredictionOptions po;
-    po.mode = TimeFilter::kAll;
-    po.max_depth = options_.prediction_max_depth;
-    predictor_.Predict(map_, camera_, T_world_cam, frame_, po, &index_map_);
+    predictor_.Predict(map_, camera_, T_world_cam, frame_, Prediction(TimeFilter::kAll),
+                       &index_map_);
     ReactivateSeen(index_map_, frame_, &map_);
   }
   PredictForTracking(T_world_cam);
@@ -316,10 +322,8 @@ void DenseSlam::TryLocalLoop(DenseFrameResult* res) {
   const LocalLoopOptions& lo = options_.local_loop;
   LocalLoopResult& r = res->local_loop;
   const geometry::SE3 T = res->T_world_cam;
-  PredictionOptions po;
-  po.max_depth = options_.prediction_max_depth;
-  po.mode = TimeFilter::kInactive;
-  predictor_.Predict(map_, camera_, T, frame_, po, &inactive_prediction_);
+  predictor_.Predict(map_, camera_, T, frame_, Prediction(TimeFilter::kInactive),
+                     &inactive_prediction_);
   const double pixels = static_cast<double>(camera_.width()) * camera_.height();
   r.inactive_coverage = static_cast<double>(inactive_prediction_.ValidPixels()) / pixels;
   r.outcome = LocalLoopOutcome::kNoInactiveModel;
@@ -327,8 +331,9 @@ void DenseSlam::TryLocalLoop(DenseFrameResult* res) {
     r.ms = MsSince(t0);
     return;
   }
-  po.mode = TimeFilter::kActive;
-  predictor_.Predict(map_, camera_, T, frame_, po, &index_map_);  // refreshed again for fusion
+  // Fusion reuses it unless the loop reactivates or bends surfels.
+  predictor_.Predict(map_, camera_, T, frame_, Prediction(TimeFilter::kActive), &index_map_);
+  index_map_current_ = true;
   const InputFrame active = PredictionAsInput(index_map_, camera_, options_.preprocess);
   r.registration = loop_registrar_.Track(active, inactive_prediction_, T, T, camera_);
   r.outcome = LocalLoopOutcome::kRegistrationFailed;
@@ -353,12 +358,14 @@ void DenseSlam::TryLocalLoop(DenseFrameResult* res) {
       return;
     }
     // Handles go stale once the bend re-buckets the surfels: reactivate first.
+    index_map_current_ = false;
     r.reactivated = ReactivateSeen(inactive_prediction_, frame_, &map_);
     Deform(*graph);
     res->T_world_cam = r.registration.T_world_cam;
     res->local_loop_graph = std::move(graph);
     r.outcome = LocalLoopOutcome::kDeformed;
   } else {
+    index_map_current_ = false;
     r.reactivated = ReactivateSeen(inactive_prediction_, frame_, &map_);
     r.outcome = LocalLoopOutcome::kAligned;
   }

@@ -130,6 +130,7 @@ class DenseSlam {
 
  private:
   // Renders the tracking model at T_world_cam into last_prediction_.
+  PredictionOptions Prediction(TimeFilter mode) const;
   void PredictForTracking(const geometry::SE3& T_world_cam);
   // The caller's first pose in a loaded map: reactivate what it sees (unless localizing) and
   // render the tracking model there.
@@ -166,6 +167,7 @@ class DenseSlam {
   // Splat buffers reused from frame to frame (fresh ones cost page faults on every frame).
   Predictor predictor_;
   ModelPrediction index_map_;  // all active surfels at the tracked pose, for fusion
+  bool index_map_current_ = false;  // index_map_ already rendered at this frame's pose
   ModelPrediction inactive_prediction_;  // local loops: the old surface in view
 };
 

@@ -157,12 +157,7 @@ TEST_F(CliFaults, SigintStopsAfterTheCurrentFrameWithEveryOutputWritten) {
                           "while [ \"$(cat " + Quote(out / "frames.csv") +
                           " 2>/dev/null | wc -l)\" -lt 4 ] && [ $i -lt 3000 ]; do sleep 0.02; "
                           "i=$((i+1)); done; kill -INT $pid; wait $pid; echo rc=$?";
-  testing::CliResult r;
-  FILE* pipe = popen(cmd.c_str(), "r");
-  ASSERT_NE(pipe, nullptr);
-  char buf[4096];
-  for (size_t n; (n = std::fread(buf, 1, sizeof buf, pipe)) > 0;) r.output.append(buf, n);
-  pclose(pipe);
+  const testing::CliResult r = testing::RunShell(cmd);
   ASSERT_NE(r.output.find("rc=130"), std::string::npos) << r.output;
   const nlohmann::json s = ReadJson(out / "summary.json");
   EXPECT_TRUE(s["interrupted"].get<bool>());

@@ -107,7 +107,64 @@ std::string WriteDepthNet(DepthNet& net, GraphWriter& g, const std::string& inpu
   return GraphWriter::Out(g.Node("Sigmoid", {g.Conv(net->disp_head[0], f)}));
 }
 
+// The convolutions in the order WriteDepthNet writes them.
+std::vector<ConvRelu> ExportedConvs(DepthNet& net) {
+  std::vector<ConvRelu> convs;
+  for (size_t i = 0; i < net->enc_a.size(); ++i) {
+    convs.push_back(net->enc_a[i]);
+    convs.push_back(net->enc_b[i]);
+  }
+  for (size_t i = 0; i < net->dec_up.size(); ++i) {
+    convs.push_back(net->dec_up[i]);
+    convs.push_back(net->dec_merge[i]);
+  }
+  convs.push_back(net->disp_head[0]);
+  return convs;
+}
+
+void CopyInitializer(const onnx::TensorProto& t, torch::Tensor& param,
+                     const std::filesystem::path& file) {
+  std::vector<int64_t> dims(t.dims().begin(), t.dims().end());
+  const size_t bytes = static_cast<size_t>(param.numel()) * sizeof(float);
+  if (t.data_type() != onnx::TensorProto::FLOAT || dims != param.sizes().vec() ||
+      t.raw_data().size() != bytes) {
+    throw io::IoError(file, "weight " + t.name() + " is not of this network's shape");
+  }
+  torch::NoGradGuard no_grad;
+  param.copy_(torch::from_blob(const_cast<char*>(t.raw_data().data()), dims, torch::kFloat));
+}
+
 }  // namespace
+
+void ImportDepthNetOnnx(DepthNet& net, const std::filesystem::path& file) {
+  std::ifstream stream(file, std::ios::binary);
+  onnx::ModelProto model;
+  if (!stream || !model.ParseFromIstream(&stream)) {
+    throw io::IoError(file, "cannot read it as an ONNX model");
+  }
+  std::map<std::string, const onnx::TensorProto*> initializers;
+  for (const auto& t : model.graph().initializer()) initializers[t.name()] = &t;
+  auto weight = [&](const std::string& name) -> const onnx::TensorProto& {
+    const auto it = initializers.find(name);
+    if (it == initializers.end()) throw io::IoError(file, "no initializer " + name);
+    return *it->second;
+  };
+  std::vector<ConvRelu> convs = ExportedConvs(net);
+  size_t next = 0;
+  for (const auto& node : model.graph().node()) {
+    if (node.op_type() != "Conv") continue;
+    if (next == convs.size() || node.input_size() != 3) {
+      throw io::IoError(file, "its convolutions are not those of the hsdslam depth network");
+    }
+    auto& conv = convs[next++]->conv;
+    CopyInitializer(weight(node.input(1)), conv->weight, file);
+    CopyInitializer(weight(node.input(2)), conv->bias, file);
+  }
+  if (next != convs.size()) {
+    throw io::IoError(file, "it has " + std::to_string(next) + " convolutions, the network " +
+                                std::to_string(convs.size()));
+  }
+}
 
 std::map<std::string, std::string> ExportMetadata(const ExportOptions& o) {
   auto num = [](double v) {

@@ -28,4 +28,10 @@ std::map<std::string, std::string> ExportMetadata(const ExportOptions& options);
 void ExportDepthNetOnnx(DepthNet& net, const ExportOptions& options,
                         const std::filesystem::path& file);
 
+// Loads the weights of a model ExportDepthNetOnnx wrote (at any input size) into `net`, to start
+// training from a shipped model. The export keeps only the full-resolution disparity head, so the
+// coarser heads keep the weights `net` has. Throws io::IoError naming the file when it cannot be
+// read or its convolutions are not this architecture's.
+void ImportDepthNetOnnx(DepthNet& net, const std::filesystem::path& file);
+
 }  // namespace hsdslam::train

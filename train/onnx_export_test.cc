@@ -2,10 +2,15 @@
 
 #include <gtest/gtest.h>
 
+#include <onnx/onnx_pb.h>
+
 #include <cstring>
+#include <fstream>
+#include <functional>
 #include <opencv2/imgproc.hpp>
 
 #include "depth/onnx_depth_network.h"
+#include "io/error.h"
 #include "tests/testing.h"
 
 namespace hsdslam::train {
@@ -64,6 +69,72 @@ TEST(OnnxExportTest, CvDnnAgreesWithLibtorchAndReadsTheMetadata) {
   const cv::Mat d = onnx.Infer(image).depth;
   const torch::Tensor got_depth = torch::from_blob(d.data, {1, 1, 64, 96}).clone();
   EXPECT_LT(((got_depth - depth).abs() / depth).max().item<double>(), 1e-4);
+}
+
+TEST(OnnxExportTest, ImportLoadsTheExportedWeights) {
+  torch::set_num_threads(1);
+  torch::manual_seed(3);
+  DepthNet trained;
+  for (auto& p : trained->parameters()) p.data().mul_(1.5);
+  ExportOptions e;
+  e.height = 64;
+  e.width = 96;
+  const fs::path dir = hsdslam::testing::TempDir("onnx_import");
+  ExportDepthNetOnnx(trained, e, dir / "depth.onnx");
+
+  torch::manual_seed(4);
+  DepthNet fresh;
+  const torch::Tensor coarse_head = fresh->disp_head[1]->conv->weight.clone();
+  ImportDepthNetOnnx(fresh, dir / "depth.onnx");
+  torch::NoGradGuard no_grad;
+  // Another input size than the export's: the weights do not depend on it.
+  const torch::Tensor x = torch::randn({2, 3, 96, 128});
+  const torch::Tensor a = trained->forward(x)[0], b = fresh->forward(x)[0];
+  EXPECT_EQ((a - b).abs().max().item<double>(), 0.0);
+  EXPECT_TRUE(torch::equal(fresh->disp_head[1]->conv->weight, coarse_head));
+  EXPECT_FALSE(torch::equal(trained->disp_head[1]->conv->weight, coarse_head));
+}
+
+TEST(OnnxExportTest, ImportOfAFileThatIsNotOursNamesIt) {
+  const fs::path dir = hsdslam::testing::TempDir("onnx_import_bad");
+  DepthNet net;
+  const fs::path garbage = dir / "garbage.onnx";
+  std::ofstream(garbage) << "not a model";
+  try {
+    ImportDepthNetOnnx(net, garbage);
+    ADD_FAILURE() << "no error";
+  } catch (const std::exception& error) {
+    EXPECT_NE(std::string(error.what()).find("garbage.onnx"), std::string::npos) << error.what();
+  }
+  EXPECT_THROW(ImportDepthNetOnnx(net, dir / "missing.onnx"), std::exception);
+  // Valid ONNX files of another network: a weight of another shape, a convolution fewer.
+  ExportOptions e;
+  e.height = 32;
+  e.width = 32;
+  ExportDepthNetOnnx(net, e, dir / "ours.onnx");
+  auto edited = [&](const std::string& name, const std::function<void(onnx::ModelProto&)>& edit) {
+    onnx::ModelProto model;
+    std::ifstream in(dir / "ours.onnx", std::ios::binary);
+    EXPECT_TRUE(model.ParseFromIstream(&in));
+    edit(model);
+    std::ofstream out(dir / name, std::ios::binary);
+    model.SerializeToOstream(&out);
+    return dir / name;
+  };
+  const fs::path reshaped = edited("reshaped.onnx", [](onnx::ModelProto& m) {
+    m.mutable_graph()->mutable_initializer(0)->set_dims(0, 7);
+  });
+  EXPECT_THROW(ImportDepthNetOnnx(net, reshaped), io::IoError);
+  const fs::path shorter = edited("shorter.onnx", [](onnx::ModelProto& m) {
+    auto* nodes = m.mutable_graph()->mutable_node();
+    for (int i = nodes->size() - 1; i >= 0; --i) {
+      if (nodes->Get(i).op_type() == "Conv") {
+        nodes->DeleteSubrange(i, 1);
+        break;
+      }
+    }
+  });
+  EXPECT_THROW(ImportDepthNetOnnx(net, shorter), io::IoError);
 }
 
 }  // namespace

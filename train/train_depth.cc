@@ -57,6 +57,9 @@ TrainDepthResult RunTrainDepth(const TrainDepthJob& job,
   const TrainOptions options = ToTrainOptions(job);
   options.Check();
   if (job.checkpoint_every < 1) throw std::invalid_argument("train-depth: checkpoint_every >= 1");
+  if (job.resume && !job.init_model.empty()) {
+    throw std::invalid_argument("train-depth: --init and --resume exclude each other");
+  }
   TripletDataOptions data_options;
   data_options.sequences = job.data;
   data_options.height = job.height;
@@ -81,6 +84,10 @@ TrainDepthResult RunTrainDepth(const TrainDepthJob& job,
     log("train-depth: resumed at step " + std::to_string(trainer.StepsDone()));
   } else {
     fs::remove(loss_log);
+    if (!job.init_model.empty()) {
+      ImportDepthNetOnnx(trainer.depth_net(), job.init_model);
+      log("train-depth: depth network initialised from " + job.init_model.string());
+    }
   }
   const auto start = std::chrono::steady_clock::now();
   const int64_t first = trainer.StepsDone();

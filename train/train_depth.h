@@ -26,6 +26,8 @@ struct TrainDepthJob {
   double learning_rate = 2e-4;
   uint64_t seed = 1;
   bool resume = false;
+  // Not with resume: start the depth network from an exported model's weights (ImportDepthNetOnnx).
+  std::filesystem::path init_model;
   bool pose_network = false;  // else the sequences' known poses
   int threads = 0;
   int64_t checkpoint_every = 200;

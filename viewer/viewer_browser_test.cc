@@ -1,10 +1,7 @@
 // The viewer page in a real browser: headless Chromium (WebGL through SwiftShader) loads a page
 // made from a small known run, and the test reads back what the page reports and what it drew.
 #include <gtest/gtest.h>
-#include <sys/wait.h>
 
-#include <array>
-#include <cstdio>
 #include <cstdlib>
 #include <filesystem>
 #include <opencv2/imgcodecs.hpp>
@@ -13,6 +10,7 @@
 #include <sstream>
 #include <string>
 
+#include "tests/shell.h"
 #include "tests/testing.h"
 #include "viewer/viewer_export.h"
 #include "viewer/viewer_test_scene.h"
@@ -39,22 +37,10 @@ std::optional<fs::path> FindChromium() {
   return std::nullopt;
 }
 
-struct ChromiumRun {
-  int code = -1;
-  std::string output;
-};
+using ChromiumRun = testing::CliResult;
 
-ChromiumRun RunCommand(const std::string& cmd) {
-  ChromiumRun r;
-  FILE* pipe = popen((cmd + " 2>/dev/null").c_str(), "r");
-  if (pipe == nullptr) return r;
-  std::array<char, 4096> buf{};
-  size_t n = 0;
-  while ((n = std::fread(buf.data(), 1, buf.size(), pipe)) > 0) r.output.append(buf.data(), n);
-  const int status = pclose(pipe);
-  r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  return r;
-}
+// What Chromium prints to stdout (its stderr is chatter).
+ChromiumRun RunCommand(const std::string& cmd) { return testing::RunShell(cmd + " 2>/dev/null"); }
 
 // Headless Chromium on `page`: software WebGL (SwiftShader), a fixed window, a generous virtual
 // time budget (virtual, so a loaded machine only makes it slower, never different). `--no-sandbox`

@@ -59,6 +59,7 @@ int RunTrainDepth(TrainDepthArgs& args) {
          " --epochs " + std::to_string(args.job.epochs) + " --batch " +
          std::to_string(args.job.batch) + " --seed " + std::to_string(args.job.seed) + " --pose " +
          args.pose;
+  if (!args.job.init_model.empty()) cmd += " --init " + args.job.init_model.string();
   const train::TrainDepthResult r = train::RunTrainDepth(
       args.job, [](const std::string& line) { std::cerr << line << "\n"; }, PrintProgress);
   std::cout << "steps:       " << r.steps << " (" << r.seconds << " s this run)\n"
@@ -87,7 +88,12 @@ void AddOptions(CLI::App* sub, TrainDepthArgs& a) {
   sub->add_option("--lr", j.learning_rate, "Adam learning rate")->capture_default_str();
   sub->add_option("--seed", j.seed, "Seed of the weights, the batch order and the noise")
       ->capture_default_str();
-  sub->add_flag("--resume", j.resume, "Continue from OUT/checkpoint.pt");
+  auto* resume = sub->add_flag("--resume", j.resume, "Continue from OUT/checkpoint.pt");
+  sub->add_option("--init", j.init_model,
+                  "Start from the weights of a model train-depth exported (ONNX), e.g. the "
+                  "shipped one, with a fresh optimiser")
+      ->check(CLI::ExistingFile)
+      ->excludes(resume);
   sub->add_option("--pose", a.pose, "known (the sequences' poses: metric) or network")
       ->check(CLI::IsMember({"known", "network"}))
       ->capture_default_str();
@@ -140,6 +146,8 @@ void AddTrainDepthCommand(CLI::App& app) {
       "Examples:\n"
       "  hsdslam train-depth --data town2/sequences/00 --out train2 --size 96x320 --epochs 5\n"
       "  hsdslam train-depth --data town2/sequences/00 --out train2 --epochs 10 --resume\n"
+      "  hsdslam train-depth --data my_drive/sequences/00 --out tuned --init "
+      "models/town-depth-96x320.onnx\n"
       "  hsdslam run --seq town3/sequences/00 --depth network --model train2/depth.onnx ...");
   sub->callback([args] { RunCommand([args] { return RunTrainDepth(*args); }); });
 #else
