@@ -5,6 +5,8 @@
 #include <gtest/gtest.h>
 
 #include <filesystem>
+#include <fstream>
+#include <iterator>
 #include <nlohmann/json.hpp>
 #include <string>
 
@@ -38,6 +40,32 @@ TEST(TownNetwork, MetricDepthOnAnUnseenRender) {
   // Looser than docs/BENCHMARKS.md's figures over whole drives: 12 frames of one street.
   EXPECT_LT(m["abs_rel"].get<double>(), 0.15) << m.dump();
   EXPECT_GT(m["a1"].get<double>(), 0.85) << m.dump();
+}
+
+std::string ReadBytes(const fs::path& file) {
+  std::ifstream in(file, std::ios::binary);
+  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
+}
+
+// A metric network's --scale ground takes the median of 20 frames' plane fits unless
+// --scale-window says otherwise (apps/hsdslam/depth_cli.cc).
+TEST(TownNetwork, GroundScaleOfAMetricNetworkDefaultsToATwentyFrameWindow) {
+  const fs::path model = fs::path(HSDSLAM_SOURCE_DIR) / "models" / "town-depth-96x320.onnx";
+  const fs::path d = testing::TempDir("town_network_window");
+  testing::CliResult r = RunHsdslam("synth --preset street --seed 5 --frames 8 --size 620x188 "
+                                    "--no-lidar --no-shadows --out " + Quote(d / "seq"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  auto depth = [&](const std::string& name, const std::string& args) {
+    const testing::CliResult run =
+        RunHsdslam("depth " + Quote(d / "seq") + " --depth network --model " + Quote(model) +
+                   " --scale ground " + args + " --no-preview --out " + Quote(d / name));
+    EXPECT_EQ(run.code, 0) << run.output;
+    return ReadBytes(d / name / "000007.png");
+  };
+  const std::string by_default = depth("default", "");
+  ASSERT_FALSE(by_default.empty());
+  EXPECT_EQ(by_default, depth("w20", "--scale-window 20"));
+  EXPECT_NE(by_default, depth("w1", "--scale-window 1"));
 }
 
 }  // namespace

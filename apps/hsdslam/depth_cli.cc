@@ -25,7 +25,8 @@ void AddDepthOptions(CLI::App& sub, DepthCliOptions& o) {
       ->check(CLI::IsMember({"lidar", "ground", "sparse", "none"}))
       ->group(g);
   sub.add_option("--scale-window", o.scale_window,
-                 "Median of the last N frame scales (1 = per frame)")
+                 "Median of the last N frame scales (1 = per frame; a metric network's --scale "
+                 "ground defaults to 20)")
       ->check(CLI::PositiveNumber)
       ->capture_default_str()
       ->group(g);
@@ -149,6 +150,13 @@ depth::DepthSourceOptions ResolveDepthOptions(const DepthCliOptions& o, const io
     scale = (o.source == "network" && height > 0 && !metric_net) ? "ground" : "none";
   d.scale.method = depth::ParseScaleMethod(scale);
   d.scale.window = o.scale_window;
+  // A metric network's scale is already about right: the ground plane only corrects it slowly,
+  // as the median of 20 frames' fits (one frame's fit is noisier than the network's own scale;
+  // 20 chosen among 1 / 20 / 50 / 1000 on a training render, docs/BENCHMARKS.md).
+  const bool window_given = !o.given || o.given("--scale-window");
+  if (metric_net && d.scale.method == depth::ScaleMethod::kGround && !window_given) {
+    d.scale.window = kMetricNetworkGroundWindow;
+  }
   d.scale.camera_height = height;
   d.scale.ground.fixed_normal = o.ground_normal == "level";
   d.scale.lidar_fit =

@@ -15,12 +15,14 @@
 
 namespace hsdslam::app {
 
+inline constexpr int kMetricNetworkGroundWindow = 20;
+
 struct DepthCliOptions {
   std::string source = "network";
   std::string model;
   std::string depth_dir;
   std::string scale;  // empty: ground for the network when the camera height is known, else none
-  int scale_window = 1;
+  int scale_window = 1;  // kMetricNetworkGroundWindow for a metric network's --scale ground
   std::string scale_reference;
   std::string lidar_fit = "relative";
   double camera_height = 0.0;  // 0: the sequence's own (KITTI 1.65 m)
