@@ -39,11 +39,6 @@ std::map<double, Eigen::Vector3d> ReadTumPositions(const fs::path& file) {
   return out;
 }
 
-std::vector<uint8_t> ReadBytes(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
-}
-
 // Each test renders its own sequence: CTest runs the tests of this file as parallel processes.
 class CliMap : public ::testing::Test {
  protected:
@@ -128,7 +123,8 @@ TEST_F(CliMap, DenseSavesTheFullSurfelMapThatReloadsByteIdentical) {
   const dense::LoadedSurfelMap m = dense::LoadSurfelMap(d / "dmap" / "surfels.map");
   EXPECT_EQ(static_cast<int>(m.map.size()), ReadJson(d / "dense" / "summary.json")["surfels"]);
   dense::SaveSurfelMap(d / "again.map", m.map, m.now);
-  EXPECT_EQ(ReadBytes(d / "dmap" / "surfels.map"), ReadBytes(d / "again.map"));
+  EXPECT_EQ(testing::ReadFileBytes(d / "dmap" / "surfels.map"),
+            testing::ReadFileBytes(d / "again.map"));
 }
 
 // The hybrid system (`run`): the second run relocalises into the sparse map, places the camera in

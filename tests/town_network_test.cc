@@ -42,11 +42,6 @@ TEST(TownNetwork, MetricDepthOnAnUnseenRender) {
   EXPECT_GT(m["a1"].get<double>(), 0.85) << m.dump();
 }
 
-std::string ReadBytes(const fs::path& file) {
-  std::ifstream in(file, std::ios::binary);
-  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
-}
-
 // A metric network's --scale ground takes the median of 20 frames' plane fits unless
 // --scale-window says otherwise (apps/hsdslam/depth_cli.cc).
 TEST(TownNetwork, GroundScaleOfAMetricNetworkDefaultsToATwentyFrameWindow) {
@@ -60,7 +55,7 @@ TEST(TownNetwork, GroundScaleOfAMetricNetworkDefaultsToATwentyFrameWindow) {
         RunHsdslam("depth " + Quote(d / "seq") + " --depth network --model " + Quote(model) +
                    " --scale ground " + args + " --no-preview --out " + Quote(d / name));
     EXPECT_EQ(run.code, 0) << run.output;
-    return ReadBytes(d / name / "000007.png");
+    return testing::ReadFileBytes(d / name / "000007.png");
   };
   const std::string by_default = depth("default", "");
   ASSERT_FALSE(by_default.empty());

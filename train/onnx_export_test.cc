@@ -100,12 +100,8 @@ TEST(OnnxExportTest, ImportOfAFileThatIsNotOursNamesIt) {
   DepthNet net;
   const fs::path garbage = dir / "garbage.onnx";
   std::ofstream(garbage) << "not a model";
-  try {
-    ImportDepthNetOnnx(net, garbage);
-    ADD_FAILURE() << "no error";
-  } catch (const std::exception& error) {
-    EXPECT_NE(std::string(error.what()).find("garbage.onnx"), std::string::npos) << error.what();
-  }
+  const std::string error = hsdslam::testing::IoErrorOf([&] { ImportDepthNetOnnx(net, garbage); });
+  EXPECT_NE(error.find("garbage.onnx"), std::string::npos) << error;
   EXPECT_THROW(ImportDepthNetOnnx(net, dir / "missing.onnx"), std::exception);
   // Valid ONNX files of another network: a weight of another shape, a convolution fewer.
   ExportOptions e;

@@ -110,11 +110,11 @@ depth::DepthSourceOptions ResolveDepthOptions(const DepthCliOptions& o, const io
   d.depth_dir = o.depth_dir;
   d.png_scale = o.png_scale;
   d.relative_sigma = o.relative_sigma;
+  const auto given = [&o](const char* flag) { return !o.given || o.given(flag); };
   if (o.source == "network") {
     if (o.model.empty()) throw std::invalid_argument("--depth network needs --model FILE.onnx");
     // The model's own metadata (DefaultOnnxOptions) gives way only to flags on the command line.
     d.network = depth::DefaultOnnxOptions(o.model);
-    const auto given = [&o](const char* flag) { return !o.given || o.given(flag); };
     if (o.size_multiple > 0) d.network.size_multiple = o.size_multiple;
     if (o.input_size.size() != 2) throw std::invalid_argument("--input-size takes H W");
     if (given("--input-size")) {
@@ -153,8 +153,7 @@ depth::DepthSourceOptions ResolveDepthOptions(const DepthCliOptions& o, const io
   // A metric network's scale is already about right: the ground plane only corrects it slowly,
   // as the median of 20 frames' fits (one frame's fit is noisier than the network's own scale;
   // 20 chosen among 1 / 20 / 50 / 1000 on a training render, docs/BENCHMARKS.md).
-  const bool window_given = !o.given || o.given("--scale-window");
-  if (metric_net && d.scale.method == depth::ScaleMethod::kGround && !window_given) {
+  if (metric_net && d.scale.method == depth::ScaleMethod::kGround && !given("--scale-window")) {
     d.scale.window = kMetricNetworkGroundWindow;
   }
   d.scale.camera_height = height;
