@@ -90,6 +90,23 @@ void BM_BowTransformKitti2000(benchmark::State& state) {
 }
 BENCHMARK(BM_BowTransformKitti2000)->Unit(benchmark::kMillisecond);
 
+// Descriptor distances, the inner loop of every matcher: 1000 x 1000 pairs of seeded descriptors.
+void BM_HammingDistance1000x1000(benchmark::State& state) {
+  cv::Mat desc(1000, 32, CV_8U);  // ORB: 256 bits
+  cv::RNG rng(7);
+  rng.fill(desc, cv::RNG::UNIFORM, 0, 256);
+  for (auto _ : state) {
+    int64_t sum = 0;
+    for (int i = 0; i < desc.rows; ++i) {
+      for (int j = 0; j < desc.rows; ++j) {
+        sum += hsdslam::sparse::HammingDistance(desc.ptr<uint8_t>(i), desc.ptr<uint8_t>(j));
+      }
+    }
+    benchmark::DoNotOptimize(sum);
+  }
+}
+BENCHMARK(BM_HammingDistance1000x1000)->Unit(benchmark::kMillisecond);
+
 }  // namespace
 
 BENCHMARK_MAIN();

@@ -1,7 +1,6 @@
 #include "sparse/orb_extractor.h"
 
 #include <algorithm>
-#include <bit>
 #include <cmath>
 #include <cstring>
 #include <numeric>
@@ -243,16 +242,25 @@ std::vector<cv::KeyPoint> DistributeQuadtree(const std::vector<cv::KeyPoint>& ke
   return result;
 }
 
+// Bit counts by SWAR, summed over the four words before the final multiply: on the x86-64
+// baseline (no POPCNT) std::popcount is a library call per word, and OpenCV's normHamming was no
+// faster (bench BM_HammingDistance1000x1000).
 int HammingDistance(const uint8_t* a, const uint8_t* b) {
-  int dist = 0;
+  constexpr uint64_t k1 = 0x5555555555555555ULL, k2 = 0x3333333333333333ULL,
+                     k4 = 0x0f0f0f0f0f0f0f0fULL, k8 = 0x00ff00ff00ff00ffULL;
+  uint64_t lanes = 0;  // counts in 16-bit lanes
   for (int i = 0; i < kDescriptorBytes; i += 8) {
     uint64_t wa;
     uint64_t wb;
     std::memcpy(&wa, a + i, 8);
     std::memcpy(&wb, b + i, 8);
-    dist += std::popcount(wa ^ wb);
+    uint64_t x = wa ^ wb;
+    x = x - ((x >> 1) & k1);
+    x = (x & k2) + ((x >> 2) & k2);
+    x = (x + (x >> 4)) & k4;  // a count 0..8 per byte
+    lanes += (x & k8) + ((x >> 8) & k8);  // 16-bit lanes, 0..16 per word, 0..64 for four
   }
-  return dist;
+  return static_cast<int>((lanes * 0x0001000100010001ULL) >> 48);
 }
 
 std::vector<cv::Mat> OrbExtractor::BuildPyramid(const cv::Mat& image) const {

@@ -180,6 +180,17 @@ TEST(OrbExtractor, HammingDistance) {
   EXPECT_EQ(HammingDistance(a, b), 11);
   std::fill(b, b + 32, 0xFF);
   EXPECT_EQ(HammingDistance(a, b), 256);
+  // Seeded random pairs against a bit-by-bit count.
+  std::mt19937 rng(5);
+  for (int trial = 0; trial < 200; ++trial) {
+    int expected = 0;
+    for (int i = 0; i < 32; ++i) {
+      a[i] = static_cast<uint8_t>(rng());
+      b[i] = static_cast<uint8_t>(rng());
+      for (int bit = 0; bit < 8; ++bit) expected += ((a[i] ^ b[i]) >> bit) & 1;
+    }
+    ASSERT_EQ(HammingDistance(a, b), expected) << trial;
+  }
 }
 
 TEST(OrbExtractor, BadAndDegenerateImages) {

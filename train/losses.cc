@@ -92,6 +92,18 @@ torch::Tensor SupervisedDepthLoss(const torch::Tensor& depth, const torch::Tenso
   return err.sum() / valid.sum().clamp_min(1.0);
 }
 
+torch::Tensor ScaleBiasLoss(const torch::Tensor& depth, const torch::Tensor& reference,
+                            double max_range) {
+  const torch::Tensor in_range = (reference > 0).logical_and(reference < max_range);
+  const torch::Tensor valid = in_range.to(depth.dtype());
+  const torch::Tensor safe_ref = torch::where(in_range, reference, torch::ones_like(reference));
+  const torch::Tensor log_ratio = (torch::log(depth) - torch::log(safe_ref)) * valid;
+  const torch::Tensor count = valid.flatten(1).sum(1);
+  const torch::Tensor bias = log_ratio.flatten(1).sum(1) / count.clamp_min(1.0);
+  const torch::Tensor images = (count > 0).to(depth.dtype());
+  return (bias.abs() * images).sum() / images.sum().clamp_min(1.0);
+}
+
 Warp WarpToTarget(const torch::Tensor& source, const torch::Tensor& depth, const torch::Tensor& K,
                   const torch::Tensor& T_src_tgt) {
   const int64_t n = depth.size(0), h = depth.size(2), w = depth.size(3);

@@ -45,6 +45,13 @@ torch::Tensor FeatureMetricLoss(const torch::Tensor& target_features,
 // Supervision: mean |log d - log d*| over pixels with d* > 0 (0 when there are none).
 torch::Tensor SupervisedDepthLoss(const torch::Tensor& depth, const torch::Tensor& reference);
 
+// Scale bias within range: per image, |mean(log d - log d*)| over pixels with 0 < d* < max_range;
+// mean over the images that have such pixels (0 when none has). The log-L1 above pulls each image
+// towards its median ratio; this pulls its mean, which a tracker that averages depth reads as
+// scale, to zero.
+torch::Tensor ScaleBiasLoss(const torch::Tensor& depth, const torch::Tensor& reference,
+                            double max_range);
+
 struct Warp {
   torch::Tensor image;  // the source sampled at the target's pixels
   torch::Tensor depth;  // z of the target's points in the source camera, N x 1 x H x W

@@ -96,6 +96,19 @@ TEST_F(LossTest, SupervisionIgnoresPixelsWithoutReference) {
   EXPECT_NEAR(loss.item<double>(), std::log(2.0) / 2, 1e-6);
 }
 
+TEST_F(LossTest, ScaleBiasIsTheMeanLogRatioInRangePerImage) {
+  // Image 1: ratios 4 and 2 in range (mean log 1.5 log 2; 50 m is out of range). Image 2: one
+  // ratio 1/2 in range. Image 3: nothing in range, left out of the mean. Ratios of opposite sign
+  // cancel within an image: that is the bias, not the error.
+  const auto depth = torch::cat({Map({4, 2, 8}, 1, 3), Map({1, 1, 1}, 1, 3), Map({3, 3, 3}, 1, 3)});
+  const auto ref =
+      torch::cat({Map({1, 1, 50}, 1, 3), Map({2, 0, 60}, 1, 3), Map({0, 0, 45}, 1, 3)});
+  EXPECT_NEAR(ScaleBiasLoss(depth, ref, 40.0).item<double>(), 1.25 * std::log(2.0), 1e-6);
+  const auto balanced = ScaleBiasLoss(Map({2, 1}, 1, 2), Map({1, 2}, 1, 2), 40.0);
+  EXPECT_NEAR(balanced.item<double>(), 0.0, 1e-6);
+  EXPECT_EQ(ScaleBiasLoss(Map({2}, 1, 1), Map({0}, 1, 1), 40.0).item<double>(), 0.0);
+}
+
 TEST_F(LossTest, WarpShiftsAFrontoParallelPlane) {
   // Plane at z = 2, f = 10: a source camera 0.2 m to the right sees the target's pixel u at u - 1.
   const int64_t h = 4, w = 6;
@@ -138,6 +151,7 @@ TEST_F(LossTest, GradientsThroughNetworkAndLossesAreFinite) {
                                         {PhotometricError(image.flip(3), image)}, true) +
                     SmoothnessLoss(disp[0], image) +
                     SupervisedDepthLoss(depth, torch::full_like(depth, 5.0)) +
+                    ScaleBiasLoss(depth, torch::full_like(depth, 5.0), 40.0) +
                     DepthConsistencyLoss(warp.depth, depth, warp.valid);
   torch::Tensor all_scales = loss;
   for (size_t s = 1; s < disp.size(); ++s) {

@@ -33,7 +33,8 @@ struct TrainDepthJob {
   int64_t checkpoint_every = 200;
   // Loss weights, 0 = off (see LossWeights).
   double w_photometric = 1.0, w_smoothness = 1e-3, w_consistency = 0.0, w_feature_metric = 0.0,
-         w_feature_dis = 1e-3, w_feature_cvt = 1e-3, w_supervised = 0.0;
+         w_feature_dis = 1e-3, w_feature_cvt = 1e-3, w_supervised = 0.0, w_scale_bias = 0.0,
+         scale_bias_range = 40.0;
   bool automask = true;
   double min_depth = 0.1, max_depth = 100.0;
   std::string command_line;  // recorded in the model's doc string

@@ -75,9 +75,12 @@ void TrainOptions::Check() const {
   }
   const LossWeights& w = loss;
   for (double v : {w.photometric, w.smoothness, w.consistency, w.feature_metric, w.feature_dis,
-                   w.feature_cvt, w.supervised}) {
+                   w.feature_cvt, w.supervised, w.scale_bias}) {
     if (!(v >= 0) || !std::isfinite(v))
       throw std::invalid_argument("train-depth: loss weights must be >= 0");
+  }
+  if (!(w.scale_bias_range > 0)) {
+    throw std::invalid_argument("train-depth: the scale-bias range must be > 0");
   }
   if (w.photometric + w.supervised + w.feature_metric <= 0) {
     throw std::invalid_argument(
@@ -101,8 +104,10 @@ Trainer::Trainer(TrainOptions options, const TripletData& data)
     if (options_.pose == PoseSource::kKnown && s.T_world_cam.size() != s.images.size()) {
       throw std::invalid_argument(s.root.string() + ": no poses for known-pose training");
     }
-    if (options_.loss.supervised > 0 && s.depths.size() != s.images.size()) {
-      throw std::invalid_argument(s.root.string() + ": no depth maps for the supervised loss");
+    if (options_.loss.supervised + options_.loss.scale_bias > 0 &&
+        s.depths.size() != s.images.size()) {
+      throw std::invalid_argument(s.root.string() +
+                                  ": no depth maps for the supervised and scale-bias losses");
     }
   }
   if (options_.threads > 0) torch::set_num_threads(options_.threads);
@@ -234,6 +239,9 @@ torch::Tensor Trainer::Losses(const Batch& b, StepReport& report) {
     add("consist", w.consistency, c);
   }
   if (w.supervised > 0) add("superv", w.supervised, SupervisedDepthLoss(depth0, b.depth));
+  if (w.scale_bias > 0) {
+    add("sbias", w.scale_bias, ScaleBiasLoss(depth0, b.depth, w.scale_bias_range));
+  }
   if (w.feature_metric > 0) total = total + FeatureLosses(b, depth0, T_prev, T_next, report);
   return total;
 }

@@ -30,6 +30,8 @@ struct LossWeights {
       0.0;  // FeatDepth's loss on auto-encoder features (trains the encoder too)
   double feature_dis = 1e-3, feature_cvt = 1e-3;  // its discriminative / convergent terms
   double supervised = 0.0;                        // log-L1 to exact or LiDAR depth
+  double scale_bias = 0.0;         // |mean log ratio| to that depth within scale_bias_range
+  double scale_bias_range = 40.0;  // m: where a depth tracker reads the depth
 };
 
 struct TrainOptions {

@@ -166,11 +166,31 @@ TEST_F(TrainerTest, BadDataAndOptionsAreRejected) {
   } catch (const std::invalid_argument& e) {
     EXPECT_NE(std::string(e.what()).find("plane"), std::string::npos) << e.what();
   }
+  o = SmallOptions();
+  o.loss.scale_bias = 1.0;
+  o.loss.scale_bias_range = 0.0;
+  EXPECT_THROW(Trainer(o, data_), std::invalid_argument);
+  o.loss.scale_bias = -1.0;
+  o.loss.scale_bias_range = 40.0;
+  EXPECT_THROW(Trainer(o, data_), std::invalid_argument);
   TripletData no_poses;
   SequenceFrames s = PlaneSequence(4);
   s.T_world_cam.clear();
   AddSequence(no_poses, s);
   EXPECT_THROW(Trainer(SmallOptions(), no_poses), std::invalid_argument);
+  TripletData no_depth;
+  SequenceFrames d = PlaneSequence(4);
+  d.depths.clear();
+  AddSequence(no_depth, d);
+  o = SmallOptions();
+  o.loss.supervised = 0.0;
+  o.loss.scale_bias = 1.0;
+  try {
+    Trainer t(o, no_depth);
+    FAIL() << "no error";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("scale-bias"), std::string::npos) << e.what();
+  }
 }
 
 // A KITTI odometry folder with colour images only: no poses, no depth.

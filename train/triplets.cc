@@ -19,8 +19,9 @@ cv::Mat LoadReferenceDepth(const io::Sequence& seq, const io::Frame& frame, size
     if (auto gt = seq.LoadGroundTruthDepth(i)) depth = *gt;
   }
   if (depth.empty()) {
-    throw io::IoError(seq.Root(), "frame " + seq.FrameName(i) +
-                                      " has no depth map, needed by the supervised loss");
+    throw io::IoError(seq.Root(),
+                      "frame " + seq.FrameName(i) +
+                          " has no depth map, needed by the supervised and scale-bias losses");
   }
   cv::Mat out;
   cv::resize(depth, out, size, 0, 0, cv::INTER_NEAREST);
@@ -36,7 +37,7 @@ void CheckChannels(const io::Sequence& seq, const TripletDataOptions& o) {
   if (o.need_depth && !seq.Has(io::Channel::kDepth) && !seq.Has(io::Channel::kGroundTruthDepth)) {
     throw io::IoError(seq.Root(),
                       "has no depth maps (depth/ or LiDAR ground truth), needed by "
-                      "the supervised loss; switch it off");
+                      "the supervised and scale-bias losses; switch them off");
   }
   if (seq.NumFrames() < static_cast<size_t>(2 * o.gap + 1)) {
     throw io::IoError(seq.Root(), "has " + std::to_string(seq.NumFrames()) +

@@ -127,6 +127,15 @@ void AddOptions(CLI::App* sub, TrainDepthArgs& a) {
                   "Log-L1 to the sequences' depth (exact or LiDAR)")
       ->capture_default_str()
       ->group(g);
+  sub->add_option("--w-scale-bias", j.w_scale_bias,
+                  "Per image |mean log ratio| to the sequences' depth within --scale-bias-range")
+      ->capture_default_str()
+      ->group(g);
+  sub->add_option("--scale-bias-range", j.scale_bias_range,
+                  "Depth, m, within which --w-scale-bias reads the reference")
+      ->capture_default_str()
+      ->check(CLI::PositiveNumber)
+      ->group(g);
   sub->add_option("--min-depth", j.min_depth, "Smallest depth the network can output, m")
       ->capture_default_str();
   sub->add_option("--max-depth", j.max_depth, "Largest depth the network can output, m")
