@@ -47,8 +47,8 @@ torch::Tensor SupervisedDepthLoss(const torch::Tensor& depth, const torch::Tenso
 
 // Scale bias within range: per image, |mean(log d - log d*)| over pixels with 0 < d* < max_range;
 // mean over the images that have such pixels (0 when none has). The log-L1 above pulls each image
-// towards its median ratio; this pulls its mean, which a tracker that averages depth reads as
-// scale, to zero.
+// towards its median ratio; this pulls its mean to zero. (Meant for a depth tracker's scale; on
+// the rendered town it made the sparse tracker's scale worse: docs/TRAINING.md, third stage.)
 torch::Tensor ScaleBiasLoss(const torch::Tensor& depth, const torch::Tensor& reference,
                             double max_range);
 

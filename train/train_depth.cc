@@ -45,7 +45,7 @@ void Export(Trainer& trainer, const TrainDepthJob& job, const fs::path& file) {
   e.mean = trainer.options().mean;
   e.stddev = trainer.options().stddev;
   // Known poses and depth supervision are metric; a pose network alone learns relative depth.
-  e.metric = !job.pose_network || job.w_supervised + job.w_scale_bias > 0;
+  e.metric = !job.pose_network || trainer.options().loss.NeedsReferenceDepth();
   e.description =
       "hsdslam train-depth, " + std::to_string(trainer.StepsDone()) + " steps: " + job.command_line;
   ExportDepthNetOnnx(trainer.depth_net(), e, file);
@@ -69,7 +69,7 @@ TrainDepthResult RunTrainDepth(const TrainDepthJob& job,
   data_options.gap = job.gap;
   data_options.max_frames = job.max_frames;
   data_options.need_poses = !job.pose_network;
-  data_options.need_depth = job.w_supervised + job.w_scale_bias > 0;
+  data_options.need_depth = options.loss.NeedsReferenceDepth();
   const TripletData data = LoadTriplets(data_options);
   log("train-depth: " + std::to_string(data.triplets.size()) + " triplets from " +
       std::to_string(data.sequences.size()) + " sequence(s)");

@@ -104,8 +104,7 @@ Trainer::Trainer(TrainOptions options, const TripletData& data)
     if (options_.pose == PoseSource::kKnown && s.T_world_cam.size() != s.images.size()) {
       throw std::invalid_argument(s.root.string() + ": no poses for known-pose training");
     }
-    if (options_.loss.supervised + options_.loss.scale_bias > 0 &&
-        s.depths.size() != s.images.size()) {
+    if (options_.loss.NeedsReferenceDepth() && s.depths.size() != s.images.size()) {
       throw std::invalid_argument(s.root.string() +
                                   ": no depth maps for the supervised and scale-bias losses");
     }

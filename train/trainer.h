@@ -32,6 +32,8 @@ struct LossWeights {
   double supervised = 0.0;                        // log-L1 to exact or LiDAR depth
   double scale_bias = 0.0;         // |mean log ratio| to that depth within scale_bias_range
   double scale_bias_range = 40.0;  // m: where a depth tracker reads the depth
+  // The terms that read the sequences' depth maps (and make the output metric).
+  bool NeedsReferenceDepth() const { return supervised + scale_bias > 0; }
 };
 
 struct TrainOptions {
