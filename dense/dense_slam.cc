@@ -30,6 +30,9 @@ constexpr float kStableConfidenceNetwork = 3.0f;
 TrackerOptions RefinerOptions(const DenseSlamOptions& o) {
   TrackerOptions t = o.tracker;
   t.require_lower_cost = t.require_lower_cost || o.refine_only_if_lower_cost;
+  if (o.keep_caller_pose_where_degenerate) {
+    t.degenerate_directions = DegenerateDirections::kKeepInitial;
+  }
   return t;
 }
 
@@ -271,8 +274,8 @@ void DenseSlam::FuseAndPredict(const InputFrame& input, DenseFrameResult* res) {
     // Fusion needs the index map of all active surfels at the tracked pose.
     auto t0 = std::chrono::steady_clock::now();
     if (!index_map_current) {
-      predictor_.Predict(map_, camera_, res->T_world_cam, frame_,
-                         Prediction(TimeFilter::kActive), &index_map_);
+      predictor_.Predict(map_, camera_, res->T_world_cam, frame_, Prediction(TimeFilter::kActive),
+                         &index_map_);
     }
     res->ms_prediction += MsSince(t0);
     t0 = std::chrono::steady_clock::now();

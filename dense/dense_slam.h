@@ -54,6 +54,10 @@ struct DenseSlamOptions {
   // A caller's pose is replaced by the aligned one only when the alignment does not raise the
   // joint cost of the caller's pose (TrackerOptions::require_lower_cost; the hybrid system).
   bool refine_only_if_lower_cost = false;
+  // A caller's pose is refined only along the directions the model pins down and kept along the
+  // others (TrackerOptions::degenerate_directions = kKeepInitial for the caller's pose), instead
+  // of failing the frame as poorly constrained.
+  bool keep_caller_pose_where_degenerate = false;
   // ElasticFusion's local loop closure (dense/local_loop.h), tried after tracking, before fusion.
   LocalLoopOptions local_loop;
   void Check() const;
@@ -151,7 +155,7 @@ class DenseSlam {
   geometry::PinholeCamera camera_;
   DenseSlamOptions options_;
   FrameToModelTracker tracker_;
-  FrameToModelTracker refiner_;  // for a caller's pose (see refine_only_if_lower_cost)
+  FrameToModelTracker refiner_;         // for a caller's pose (see refine_only_if_lower_cost)
   FrameToModelTracker loop_registrar_;  // active to inactive model (local loops)
   SurfelMap map_;
   int frame_ = 0;
@@ -166,8 +170,8 @@ class DenseSlam {
   ModelPrediction last_prediction_;  // rendered at T_world_last_ after its fusion
   // Splat buffers reused from frame to frame (fresh ones cost page faults on every frame).
   Predictor predictor_;
-  ModelPrediction index_map_;  // all active surfels at the tracked pose, for fusion
-  bool index_map_current_ = false;  // index_map_ already rendered at this frame's pose
+  ModelPrediction index_map_;            // all active surfels at the tracked pose, for fusion
+  bool index_map_current_ = false;       // index_map_ already rendered at this frame's pose
   ModelPrediction inactive_prediction_;  // local loops: the old surface in view
 };
 

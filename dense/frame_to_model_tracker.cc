@@ -556,8 +556,48 @@ geometry::SO3 RotationPrealign(const Level& lv, const geometry::SO3& start,
   return Rot;
 }
 
+// The directions a step may move (columns, orthonormal): all six, or with kKeepInitial the
+// eigenvectors of the plain Hessian whose eigenvalue reaches 1 / max_cov_diag (so that the
+// covariance within them meets the gate).
+using Basis = Eigen::Matrix<double, 6, Eigen::Dynamic>;
+Basis ConstrainedBasis(const TrackerOptions& o, const Mat6& H_plain) {
+  if (o.degenerate_directions == DegenerateDirections::kReject) return Mat6::Identity();
+  const Eigen::SelfAdjointEigenSolver<Mat6> eig(H_plain);
+  if (eig.info() != Eigen::Success) return Basis(6, 0);
+  std::vector<int> keep;
+  for (int i = 0; i < 6; ++i) {
+    if (eig.eigenvalues()[i] >= 1.0 / o.max_cov_diag) keep.push_back(i);
+  }
+  if (keep.size() == 6) return Mat6::Identity();  // the plain solve, bit for bit
+  Basis B(6, static_cast<Eigen::Index>(keep.size()));
+  for (size_t j = 0; j < keep.size(); ++j) {
+    B.col(static_cast<Eigen::Index>(j)) = eig.eigenvectors().col(keep[j]);
+  }
+  return B;
+}
+
+// The Gauss-Newton step restricted to span(B): xi = B (B^T H B)^-1 B^T (-g); with all six
+// directions (B = I) the plain solve.
+Vec6 Step(const Mat6& H, const Vec6& g, const Basis& B) {
+  if (B.cols() == 6) return H.ldlt().solve(-g);
+  const Eigen::MatrixXd Hb = B.transpose() * H * B;
+  const Eigen::VectorXd gb = B.transpose() * g;
+  return B * Hb.ldlt().solve(-gb);
+}
+
+// The covariance within span(B), B (B^T H B)^-1 B^T, by eigenvalues: LDLT would give an exactly
+// singular direction (a flat wall's sideways slide) a covariance of 0. `ok` false when singular.
+Mat6 Covariance(const Mat6& H_plain, const Basis& B, bool* ok) {
+  const Eigen::MatrixXd Hb = B.transpose() * H_plain * B;
+  const Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eig(Hb);
+  *ok = B.cols() > 0 && eig.info() == Eigen::Success && eig.eigenvalues().minCoeff() > 0.0;
+  if (!*ok) return Mat6::Constant(std::numeric_limits<double>::infinity());
+  const Eigen::MatrixXd V = B * eig.eigenvectors();
+  return V * eig.eigenvalues().cwiseInverse().asDiagonal() * V.transpose();
+}
+
 // Fills the result's statistics and failure from the final evaluation.
-void Judge(const TrackerOptions& o, const Accum& final_acc, const Mat6& H_plain, bool ldlt_ok,
+void Judge(const TrackerOptions& o, const Accum& final_acc, const Mat6& cov, bool cov_ok,
            const geometry::SE3& jump, const geometry::SE3& T_world_cam, int min_inliers,
            TrackingResult* result) {
   result->icp_inliers = final_acc.n_icp;
@@ -568,7 +608,6 @@ void Judge(const TrackerOptions& o, const Accum& final_acc, const Mat6& H_plain,
   result->icp_rms_sigma =
       final_acc.n_icp > 0 ? std::sqrt(final_acc.icp_wsq / final_acc.n_icp) : 0.0;
   result->rgb_rms = final_acc.n_rgb > 0 ? std::sqrt(final_acc.rgb_sq / final_acc.n_rgb) : 0.0;
-  const Mat6 cov = H_plain.ldlt().solve(Mat6::Identity());
   result->max_cov_diag =
       cov.allFinite() ? cov.diagonal().maxCoeff() : std::numeric_limits<double>::infinity();
   const double share =
@@ -584,7 +623,7 @@ void Judge(const TrackerOptions& o, const Accum& final_acc, const Mat6& H_plain,
     result->why = TrackingFailure::kLargeResidual;
     result->failure =
         "ICP RMS residual too large (" + std::to_string(result->icp_rms_sigma) + " sigma)";
-  } else if (!(result->max_cov_diag <= o.max_cov_diag) || !ldlt_ok) {
+  } else if (!(result->max_cov_diag <= o.max_cov_diag) || !cov_ok) {
     result->why = TrackingFailure::kPoorlyConstrained;
     result->failure =
         "pose poorly constrained (covariance " + std::to_string(result->max_cov_diag) + ")";
@@ -666,6 +705,16 @@ TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPre
   const geometry::SE3 T_model_init = T_world_model.Inverse() * T_world_init;
   geometry::SE3 T = T_model_init;
   if (o.require_lower_cost) result.cost_init = evaluate(0, T_model_init).cost;
+  Basis basis = Mat6::Identity();
+  if (o.degenerate_directions == DegenerateDirections::kKeepInitial) {
+    basis = ConstrainedBasis(o, evaluate(0, T_model_init, /*robust=*/false).Hessian());
+    result.constrained_directions = static_cast<int>(basis.cols());
+    if (basis.cols() == 0) {
+      result.why = TrackingFailure::kPoorlyConstrained;
+      result.failure = "pose poorly constrained (no direction pinned down by the model)";
+      return result;
+    }
+  }
   if (o.rotation_prealign && o.w_rgb > 0.0f) {
     T = geometry::SE3(RotationPrealign(pyr.levels[kLevels - 1], T.Rotation(), o), T.Translation());
   }
@@ -678,7 +727,7 @@ TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPre
     for (int it = 0; it < o.iterations[l]; ++it) {
       const Accum acc = evaluate(l, T);
       if (acc.n_icp + acc.n_rgb < 6) break;
-      const Vec6 xi = acc.Hessian().ldlt().solve(-acc.Gradient());
+      const Vec6 xi = Step(acc.Hessian(), acc.Gradient(), basis);
       if (!xi.allFinite()) break;
       if (l == 0 && xi.norm() < o.convergence_eps) {
         final_acc = acc;
@@ -695,10 +744,10 @@ TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPre
   // least-squares information: Huber weights shrink it with the residuals (with a 4 mm threshold
   // on 7-Scenes the weighted covariance crossed max_cov_diag and tracking was lost for good).
   const Mat6 H_plain = evaluate(0, T, /*robust=*/false).Hessian();
-  const bool ldlt_ok = Eigen::LDLT<Mat6>(H_plain).info() == Eigen::Success;
+  bool cov_ok = false;
+  const Mat6 cov = Covariance(H_plain, basis, &cov_ok);
   const geometry::SE3 T_world_cam = T_world_model * T;
-  Judge(o, final_acc, H_plain, ldlt_ok, T_model_init.Inverse() * T, T_world_cam, min_inliers,
-        &result);
+  Judge(o, final_acc, cov, cov_ok, T_model_init.Inverse() * T, T_world_cam, min_inliers, &result);
   result.ok = result.failure.empty();
   if (result.ok) result.T_world_cam = T_world_cam;
   return result;

@@ -16,6 +16,14 @@
 
 namespace hsdslam::dense {
 
+// Directions of the pose the model does not pin down: the eigenvectors of the plain Gauss-Newton
+// Hessian at the initial pose whose eigenvalue is below 1 / max_cov_diag (forward along a street
+// of network depth, along a corridor). kReject fails the frame (kPoorlyConstrained, as EF does);
+// kKeepInitial refines the other directions only and keeps the initial pose along these
+// (degeneracy-aware solving, Zhang, Kaess and Singh, ICRA 2016). Meant for an initial pose that
+// was measured elsewhere (the sparse tracker's), not for a motion prediction.
+enum class DegenerateDirections { kReject, kKeepInitial };
+
 struct TrackerOptions {
   std::array<int, 3> iterations{10, 5, 4};  // pyramid level 0 (full) .. 2 (quarter resolution)
   // A level ends early once a Gauss-Newton step |xi| (metres, radians) is below this; 0 = fixed
@@ -58,7 +66,8 @@ struct TrackerOptions {
   // the initial pose was at least as good and tracking reports a failure (kCostNotLower). Meant
   // for an initial pose measured elsewhere (the sparse tracker's), not for a motion prior.
   bool require_lower_cost = false;
-  double max_cov_diag = 1e-3;           // of the inverse Gauss-Newton Hessian
+  double max_cov_diag = 1e-3;  // of the inverse Gauss-Newton Hessian
+  DegenerateDirections degenerate_directions = DegenerateDirections::kReject;
   float max_translation_jump_m = 0.3f;  // from the initial pose
   float max_rotation_jump_deg = 30.0f;
   void Check() const;
@@ -90,8 +99,9 @@ struct TrackingResult {
   double icp_rms_sigma = 0.0;          // whitened
   double cost_init = 0.0, cost = 0.0;  // joint cost at the initial and the final pose
   double rgb_rms = 0.0;                // intensity units
-  double max_cov_diag = 0.0;
-  int iterations = 0;  // Gauss-Newton steps taken over all levels
+  double max_cov_diag = 0.0;           // within the refined directions
+  int constrained_directions = 6;      // < 6 only with DegenerateDirections::kKeepInitial
+  int iterations = 0;                  // Gauss-Newton steps taken over all levels
 };
 
 using Vec6 = Eigen::Matrix<double, 6, 1>;

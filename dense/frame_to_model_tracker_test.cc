@@ -180,6 +180,56 @@ TEST_F(TrackerScene, GaussNewtonStepsFollowTheCost) {
   EXPECT_LT(r.cost, 0.5 * r.cost_init);
 }
 
+// With every direction pinned down (the box room), keeping the initial pose where the model is
+// degenerate changes nothing: the same pose, bit for bit.
+TEST_F(TrackerScene, KeepInitialIsThePlainSolveWhenNothingIsDegenerate) {
+  const SE3 motion(SO3::Exp(Vec3(0.01, -0.015, 0.008)), Vec3(0.02, -0.01, 0.03));
+  cv::Mat depth, bgr;
+  room_.Render(cam_, T0_ * motion, &depth, &bgr);
+  const InputFrame f = Preprocess(bgr, depth, cam_, {});
+  TrackerOptions keep;
+  keep.degenerate_directions = DegenerateDirections::kKeepInitial;
+  const TrackingResult plain = FrameToModelTracker().Track(f, model_, T0_, T0_, cam_);
+  const TrackingResult kept = FrameToModelTracker(keep).Track(f, model_, T0_, T0_, cam_);
+  ASSERT_TRUE(plain.ok && kept.ok) << plain.failure << kept.failure;
+  EXPECT_EQ(kept.constrained_directions, 6);
+  EXPECT_EQ(plain.T_world_cam.Matrix(), kept.T_world_cam.Matrix());
+}
+
+// A flat wall pins down the translation along its normal and the two tilts, nothing else. Plain
+// tracking refuses the frame; kKeepInitial corrects the constrained directions and keeps the
+// initial pose's sideways offset (which the wall cannot tell), instead of sliding anywhere.
+TEST(Tracker, KeepInitialRefinesOnlyWhatTheModelConstrains) {
+  const geometry::PinholeCamera cam(320, 240, 250, 250, 159.5, 119.5);
+  const cv::Mat bgr(240, 320, CV_8UC3, cv::Scalar(128, 128, 128));
+  SurfelMap map;
+  const SE3 T0;
+  for (int k = 0; k < 3; ++k) {
+    const InputFrame f = Preprocess(bgr, cv::Mat(240, 320, CV_32F, cv::Scalar(2.0f)), cam, {});
+    Fuse(map, f, Predict(map, cam, T0, k, {}), cam, T0, k, {});
+  }
+  const ModelPrediction model = Predict(map, cam, T0, 3, {});
+  // The camera moved 3 cm towards the wall and 5 cm sideways; the guess knows 2 cm of the latter.
+  const InputFrame live = Preprocess(bgr, cv::Mat(240, 320, CV_32F, cv::Scalar(1.97f)), cam, {});
+  const SE3 T_init(SO3(), Vec3(0.02, 0.0, 0.0));
+  const TrackingResult plain = FrameToModelTracker().Track(live, model, T0, T_init, cam);
+  EXPECT_FALSE(plain.ok);
+  EXPECT_EQ(plain.why, TrackingFailure::kPoorlyConstrained) << plain.failure;
+  TrackerOptions keep;
+  keep.degenerate_directions = DegenerateDirections::kKeepInitial;
+  const TrackingResult kept = FrameToModelTracker(keep).Track(live, model, T0, T_init, cam);
+  ASSERT_TRUE(kept.ok) << kept.failure;
+  EXPECT_EQ(kept.constrained_directions, 3);
+  EXPECT_LE(kept.max_cov_diag, keep.max_cov_diag);
+  const Vec3 t = kept.T_world_cam.Translation();
+  EXPECT_NEAR(t.z(), 0.03, 1e-3);
+  EXPECT_NEAR(t.x(), 0.02, 1e-6);  // kept: the wall does not constrain it
+  EXPECT_NEAR(t.y(), 0.0, 1e-6);
+  EXPECT_LT(kept.T_world_cam.Rotation().AngleRad(), 1e-4);
+  // A guess with nothing to refine against (no model) is still refused, not passed through.
+  EXPECT_FALSE(FrameToModelTracker(keep).Track(live, ModelPrediction{}, T0, T_init, cam).ok);
+}
+
 // Whitened rows: with a relative noise model the Huber threshold and the RMS gate read in
 // standard deviations, so the same far-field misfit passes a coarse source and fails a fine one.
 TEST_F(TrackerScene, GatesReadWhitenedResiduals) {

@@ -122,6 +122,19 @@ dense::DeformationGraphOptions LoopDeformationOptions() {
   return o;
 }
 
+KeyFrameSamples KeyFrameSamples::At(int dense_time, const geometry::SE3& T_dense_cam,
+                                    std::vector<Eigen::Vector3d> p_cam) {
+  KeyFrameSamples s;
+  s.dense_time = dense_time;
+  s.p_cam = std::move(p_cam);
+  for (const Eigen::Vector3d& p : s.p_cam) s.p_dense.push_back(T_dense_cam * p);
+  return s;
+}
+
+void KeyFrameSamples::Bend(const dense::DeformationGraph& graph) {
+  for (Eigen::Vector3d& p : p_dense) p = graph.DeformPoint(p, static_cast<int32_t>(dense_time));
+}
+
 std::vector<dense::DeformationConstraint> LoopConstraints(
     const std::map<uint64_t, geometry::SE3>& T_sparse_kf_by_id,
     const std::map<uint64_t, size_t>& frame_of_keyframe,
@@ -134,9 +147,10 @@ std::vector<dense::DeformationConstraint> LoopConstraints(
     const auto s = samples_by_frame.find(f->second);
     if (s == samples_by_frame.end()) continue;
     const geometry::SE3 T_target = T_dense_sparse * T_sparse_kf;
-    for (const Eigen::Vector3d& p : s->second.p_cam) {
+    const KeyFrameSamples& k = s->second;
+    for (size_t i = 0; i < k.p_cam.size() && i < k.p_dense.size(); ++i) {
       out.push_back(dense::DeformationConstraint::Point(
-          s->second.T_dense_cam * p, static_cast<int32_t>(s->second.dense_time), T_target * p));
+          k.p_dense[i], static_cast<int32_t>(k.dense_time), T_target * k.p_cam[i]));
     }
   }
   return out;
@@ -271,7 +285,8 @@ HybridFrameResult HybridSlam::Process(const cv::Mat& image, const cv::Mat& gray,
     last_sparse_ = *res.sparse.T_world_cam;
   }
   if (res.sparse.keyframe && (res.dense.fused || res.dense.tracked)) {
-    keyframe_samples_[index] = {res.dense.frame, res.T_world_cam, SampleDepth(dense_depth)};
+    keyframe_samples_[index] =
+        KeyFrameSamples::At(res.dense.frame, res.T_world_cam, SampleDepth(dense_depth));
   }
   results_.push_back(res);
   return res;
@@ -309,13 +324,14 @@ void HybridSlam::ProcessDense(const cv::Mat& image, const cv::Mat& depth, bool t
     worlds_tied_ = true;
   }
   res->T_world_cam = d.T_world_cam;
+  if (init) res->T_sparsecam_cam = init->Inverse() * d.T_world_cam;
   if (!init) {
     res->pose_source = d.tracked ? PoseSource::kDenseOnly : PoseSource::kNone;
-    res->pose_reason = tie_now                      ? PoseReason::kTied
+    res->pose_reason = tie_now                        ? PoseReason::kTied
                        : dense_->awaiting_placement() ? PoseReason::kAwaitingMap
-                       : d.repeated_depth           ? PoseReason::kRepeatedDepth
-                       : mode == HybridMode::kDense ? PoseReason::kModeDense
-                                                    : PoseReason::kSparseLost;
+                       : d.repeated_depth             ? PoseReason::kRepeatedDepth
+                       : mode == HybridMode::kDense   ? PoseReason::kModeDense
+                                                      : PoseReason::kSparseLost;
     if (!has_map && d.tracked) res->pose_reason = PoseReason::kFirstFrame;
     return;
   }
@@ -330,6 +346,7 @@ void HybridSlam::ProcessDense(const cv::Mat& image, const cv::Mat& depth, bool t
     return;
   }
   res->T_world_cam = *init;
+  res->T_sparsecam_cam = geometry::SE3();
   res->pose_source = PoseSource::kSparse;
   if (!has_map) {
     res->pose_reason = d.tracked ? PoseReason::kFirstFrame : PoseReason::kNoDepth;
@@ -347,10 +364,9 @@ void HybridSlam::ProcessDense(const cv::Mat& image, const cv::Mat& depth, bool t
 }
 
 void HybridSlam::FollowLocalLoop(const dense::DeformationGraph& graph, HybridFrameResult* res) {
-  for (HybridFrameResult& r : results_) r.T_world_cam = graph.DeformPose(r.T_world_cam, r.dense.frame);
-  for (auto& [frame, s] : keyframe_samples_) {
-    s.T_dense_cam = graph.DeformPose(s.T_dense_cam, s.dense_time);
-  }
+  for (HybridFrameResult& r : results_)
+    r.T_world_cam = graph.DeformPose(r.T_world_cam, r.dense.frame);
+  for (auto& [frame, s] : keyframe_samples_) s.Bend(graph);
   // The sparse world did not move: later sparse poses must land where the bent map now is.
   if (res->sparse.T_world_cam && worlds_tied_) {
     T_dense_sparse_ = res->dense.T_world_cam * res->sparse.T_world_cam->Inverse();
@@ -418,9 +434,7 @@ void HybridSlam::HandleLoop(const sparse::LoopEvent& event, size_t frame_index,
   for (HybridFrameResult& r : results_) {
     r.T_world_cam = graph.DeformPose(r.T_world_cam, r.dense.frame);
   }
-  for (auto& [frame, s] : keyframe_samples_) {
-    s.T_dense_cam = graph.DeformPose(s.T_dense_cam, s.dense_time);
-  }
+  for (auto& [frame, s] : keyframe_samples_) s.Bend(graph);
   record->outcome = LoopOutcome::kDeformed;
   record->ms = MsSince(t0);
 }
@@ -433,6 +447,43 @@ void HybridSlam::Finish() {
     HybridLoopRecord record;
     HandleLoop(e, results_.empty() ? 0 : results_.back().index, &record);
     loops_.push_back(record);
+  }
+  size_t refined = 0;
+  for (const HybridFrameResult& r : results_) refined += r.pose_source == PoseSource::kDense;
+  const SettleOnFinalPoses settle = options_.settle_on_final_poses;
+  if (settle == SettleOnFinalPoses::kAlways ||
+      (settle == SettleOnFinalPoses::kWhenMostlySparse && 2 * refined <= results_.size())) {
+    Settle();
+  }
+}
+
+void HybridSlam::Settle() {
+  const HybridMode mode = options_.mode;
+  if (mode == HybridMode::kSparse || mode == HybridMode::kDense || results_.empty()) return;
+  if (!worlds_tied_ || settled_) return;
+  settled_ = true;
+  if (mode == HybridMode::kHL && options_.deform_on_loops) {
+    // The map follows the final keyframe poses: a loop event whose "corrected" poses are those.
+    sparse::LoopEvent event;
+    event.stage = sparse::LoopEvent::Stage::kGlobalBA;
+    for (const sparse::KeyFramePose& k : sparse_->KeyFramePoses()) {
+      event.keyframe_T_world_cam[k.id] = k.T_world_cam;
+    }
+    settle_.emplace();
+    HandleLoop(event, results_.back().index, &*settle_);
+  }
+  // Bent onto them, the map and its poses agree with the final keyframes already.
+  if (settle_ && settle_->deformed()) return;
+  std::map<size_t, geometry::SE3> final_by_frame;
+  for (const sparse::TrajectoryEntry& e : sparse_->Trajectory()) {
+    if (e.tracked) final_by_frame[e.index] = e.T_world_cam;
+  }
+  // The frame's final sparse pose, in the dense world as the worlds are tied now, with the dense
+  // refinement the frame got. Frames without a sparse pose keep theirs.
+  for (HybridFrameResult& r : results_) {
+    const auto f = final_by_frame.find(r.index);
+    if (!r.sparse.T_world_cam || !r.T_sparsecam_cam || f == final_by_frame.end()) continue;
+    r.T_world_cam = T_dense_sparse_ * f->second * *r.T_sparsecam_cam;
   }
 }
 
@@ -452,8 +503,9 @@ void HybridSlam::SaveMap(const std::filesystem::path& dir) const {
 
 void HybridSlam::LoadMap(const std::filesystem::path& dir, bool localize) {
   if (options_.mode == HybridMode::kDense) {
-    throw std::invalid_argument("pipeline: mode dense cannot continue a saved map (nothing "
-                                "relocalises it); use H+L, H or O");
+    throw std::invalid_argument(
+        "pipeline: mode dense cannot continue a saved map (nothing "
+        "relocalises it); use H+L, H or O");
   }
   if (!results_.empty()) throw std::logic_error("pipeline: LoadMap before the first frame");
   const std::filesystem::path tie_file = dir / "hybrid.map";

@@ -51,6 +51,9 @@ std::string HybridModeName(HybridMode mode);  // "O", "H", "H+L", "dense", "spar
 // Parses a name of HybridModeName (case-insensitive, "HL" too); nullopt when unknown.
 std::optional<HybridMode> ParseHybridMode(const std::string& name);
 
+// See HybridSlamOptions::settle_on_final_poses.
+enum class SettleOnFinalPoses { kNever, kWhenMostlySparse, kAlways };
+
 struct HybridSlamOptions {
   HybridMode mode = HybridMode::kHL;
   sparse::SparseSlamOptions sparse;
@@ -65,18 +68,34 @@ struct HybridSlamOptions {
   // pixel each).
   int constraint_grid_cols = 4;
   int constraint_grid_rows = 3;
+  // At Finish, the sparse side's final poses (after the local and global BAs that came after a
+  // frame was fused) may carry over: (H+L) the map is bent onto the final keyframe poses like a
+  // loop, and the poses follow the bend; where that bend is rejected (or in O and H), each
+  // frame's pose becomes its final sparse pose with the frame's dense refinement on top.
+  // kWhenMostlySparse does so when at most half the frames were refined by the dense alignment:
+  // the trajectory is then the sparse tracker's, and its final poses are better than its online
+  // ones (network depth on the loop render: ATE 0.738 -> 0.364 m). Where the dense alignment
+  // refines most frames its poses are the better ones, and pulling them onto the sparse
+  // keyframes made them worse (7-Scenes 0.0248 -> 0.0456 m; docs/BENCHMARKS.md).
+  SettleOnFinalPoses settle_on_final_poses = SettleOnFinalPoses::kWhenMostlySparse;
   void Check() const;
 };
 
 // Depth samples of one keyframe, for the constraints of later loops.
 struct KeyFrameSamples {
   int dense_time = 0;                  // the dense frame number it was fused at (the surfels' time)
-  geometry::SE3 T_dense_cam;           // where the dense map placed it (bent with the map)
   std::vector<Eigen::Vector3d> p_cam;  // depth samples in its camera frame
+  // The same samples where the dense map holds them: placed at the keyframe's dense pose, then
+  // bent point by point with the map (as its surfels are; bending the pose instead moves far
+  // samples differently from the surfels around them).
+  std::vector<Eigen::Vector3d> p_dense;
+  static KeyFrameSamples At(int dense_time, const geometry::SE3& T_dense_cam,
+                            std::vector<Eigen::Vector3d> p_cam);
+  void Bend(const dense::DeformationGraph& graph);
 };
 
 // Surface-to-surface constraints of one sparse loop: every keyframe's depth samples, from where
-// the dense map holds them (its dense pose) to where the corrected sparse pose puts them, mapped
+// the dense map holds them (p_dense) to where the corrected sparse pose puts them, mapped
 // into the dense world by T_dense_sparse. Keyframes without samples are skipped.
 std::vector<dense::DeformationConstraint> LoopConstraints(
     const std::map<uint64_t, geometry::SE3>& T_sparse_kf_by_id,
@@ -119,6 +138,9 @@ struct HybridFrameResult {
   PoseSource pose_source = PoseSource::kNone;
   PoseReason pose_reason = PoseReason::kNoDepth;
   int loops_applied = 0;  // sparse loop events handled at this frame
+  // The dense refinement as a motion of the sparse pose's camera (T_sparsecam_cam: identity when
+  // the sparse pose was used), for frames with a sparse pose; see settle_on_final_poses.
+  std::optional<geometry::SE3> T_sparsecam_cam;
   double ms_sparse = 0, ms_dense = 0, ms_loop = 0;
 };
 
@@ -170,6 +192,8 @@ class HybridSlam {
   const std::vector<HybridFrameResult>& Results() const { return results_; }
   std::vector<geometry::SE3> Poses() const;
   const std::vector<HybridLoopRecord>& Loops() const { return loops_; }
+  // The map's deformation onto the final keyframe poses at Finish (settle_on_final_poses, H+L).
+  const std::optional<HybridLoopRecord>& FinalPosesDeformation() const { return settle_; }
   const dense::SurfelMap& map() const { return dense_->map(); }
   const dense::DenseSlam& dense() const { return *dense_; }
   const sparse::SparseSlam& sparse() const { return *sparse_; }
@@ -178,6 +202,8 @@ class HybridSlam {
  private:
   std::vector<sparse::LoopEvent> TakeLoopEvents();
   void HandleLoop(const sparse::LoopEvent& event, size_t frame_index, HybridLoopRecord* record);
+  // See HybridSlamOptions::settle_on_final_poses.
+  void Settle();
   // Keeps the dense tracking consistent after the sparse world jumped between the last two
   // frames (a loop correction that was not, or could not be, applied to the map).
   void Reanchor(const geometry::SE3& T_sparse_cam_now);
@@ -198,6 +224,8 @@ class HybridSlam {
   // tracker's first pose when it starts later; re-anchored on loop corrections.
   geometry::SE3 T_dense_sparse_;
   bool worlds_tied_ = false;
+  bool settled_ = false;
+  std::optional<HybridLoopRecord> settle_;
   std::optional<geometry::SE3> last_sparse_, prev_sparse_;  // of the last two frames with a pose
   std::map<size_t, KeyFrameSamples> keyframe_samples_;      // by frame index
   // Keyframes of a loaded map: their frame numbers are another run's and they have no samples.

@@ -42,8 +42,8 @@ TEST(LoopConstraints, CarryEachKeyFramesSamplesFromItsDensePoseToItsCorrectedPos
   const geometry::SE3 T_dense_kf1(geometry::SO3::Exp(geometry::Vec3(0, -0.2, 0)),
                                   geometry::Vec3(5, 0, 9));
   std::map<size_t, KeyFrameSamples> samples;
-  samples[10] = {3, T_dense_kf0, {{0, 0, 5}, {1, -1, 8}}};
-  samples[20] = {7, T_dense_kf1, {{0.5, 0.2, 12}}};
+  samples[10] = KeyFrameSamples::At(3, T_dense_kf0, {{0, 0, 5}, {1, -1, 8}});
+  samples[20] = KeyFrameSamples::At(7, T_dense_kf1, {{0.5, 0.2, 12}});
   const std::map<uint64_t, size_t> frame_of_keyframe = {{100, 10}, {101, 20}, {102, 30}};
   // The loop moved keyframe 101 by 2 m; 100 stays; 102 has no samples; 103 is unknown.
   const geometry::SE3 T_sparse_kf1 =
@@ -105,6 +105,10 @@ TEST(HybridSlam, RefinesTheSparsePosesOfARenderedDrive) {
   HybridSlamOptions options;
   options.sparse.depth_weight = 10.0;  // exact depth, as `hsdslam run --depth gt`
   options.dense.tracker.w_rgb = 0.0f;
+  options.settle_on_final_poses = SettleOnFinalPoses::kAlways;  // checked at the end
+  // ... with the map left where it is (no bend passes), so the poses are re-expressed.
+  options.deformation.max_mean_error_after = 0.0;
+  options.deformation.max_relative_error_after = 0.0;
   const RenderedDrive drive = RenderDrive(testing::kSanitizerBuild ? 12 : 40, options.sparse.orb);
   const std::vector<io::Frame>& frames = drive.frames;
   const size_t n = frames.size();
@@ -143,6 +147,26 @@ TEST(HybridSlam, RefinesTheSparsePosesOfARenderedDrive) {
   // Surfels become stable after 10 observations: few in the sanitizers' 12 frames.
   EXPECT_GT(slam.map().CountStable(), testing::kSanitizerBuild ? 100u : 1000u);
   EXPECT_TRUE(slam.Loops().empty());  // a straight drive has no revisit
+  // Settled on the final poses: each frame is its final sparse pose with its own refinement on
+  // top (the worlds are one here: both sides started at frame 0 and no loop moved them).
+  ASSERT_TRUE(slam.FinalPosesDeformation().has_value());
+  const HybridLoopRecord& settle = *slam.FinalPosesDeformation();
+  std::printf("map onto the final keyframes: %s, mean error %.4f -> %.4f m (%s)\n",
+              LoopOutcomeName(settle.outcome).c_str(), settle.mean_error_before_m,
+              settle.mean_error_after_m, settle.detail.c_str());
+  ASSERT_FALSE(settle.deformed());
+  std::map<size_t, geometry::SE3> final_sparse;
+  for (const sparse::TrajectoryEntry& e : slam.sparse().Trajectory()) {
+    if (e.tracked) final_sparse[e.index] = e.T_world_cam;
+  }
+  size_t settled = 0;
+  for (const HybridFrameResult& r : slam.Results()) {
+    if (!r.T_sparsecam_cam || !final_sparse.contains(r.index)) continue;
+    const geometry::SE3 expected = final_sparse[r.index] * *r.T_sparsecam_cam;
+    EXPECT_LT((expected.Inverse() * r.T_world_cam).Log().norm(), 1e-9) << r.index;
+    ++settled;
+  }
+  EXPECT_GE(settled, n * 8 / 10);
 }
 
 TEST(HybridSlam, SurvivesFramesWithoutDepth) {
@@ -223,6 +247,18 @@ TEST(HybridSlam, ModesOSparseAndDense) {
       }
     }
     slam.Finish();
+    if (mode == HybridMode::kO) {
+      // Nothing refined, so settled on the final poses (kWhenMostlySparse): mode O's trajectory
+      // is the sparse tracker's final one.
+      size_t checked = 0;
+      for (const sparse::TrajectoryEntry& e : slam.sparse().Trajectory()) {
+        const HybridFrameResult& r = slam.Results()[e.index];
+        if (!e.tracked || !r.sparse.T_world_cam) continue;
+        EXPECT_LT((r.T_world_cam.Inverse() * e.T_world_cam).Log().norm(), 1e-9) << e.index;
+        ++checked;
+      }
+      EXPECT_GT(checked, n / 2);
+    }
     const auto [ate, path] = Ate(slam.Results(), frames);
     std::printf("mode %s: ATE %.4f m over %.1f m, %zu surfels\n", HybridModeName(mode).c_str(), ate,
                 path, slam.map().size());

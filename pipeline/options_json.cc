@@ -39,6 +39,9 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(DepthNoiseModel, kind, c0, c1, c2, floor)
 }  // namespace hsdslam::io
 
 namespace hsdslam::dense {
+NLOHMANN_JSON_SERIALIZE_ENUM(DegenerateDirections,
+                             {{DegenerateDirections::kReject, "reject"},
+                              {DegenerateDirections::kKeepInitial, "keep-initial"}})
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(SurfelMapOptions, block_size_m, c_stable, time_window)
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(PreprocessOptions, min_depth, max_depth, bilateral_radius,
                                    bilateral_sigma_space_px, bilateral_sigma_range_m)
@@ -51,21 +54,23 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(TrackerOptions, iterations, convergence_eps, 
                                    w_rgb, rgb_huber, rgb_max_depth_diff_m, rotation_prealign,
                                    filtered_live_vertices, min_inlier_fraction, min_inlier_share,
                                    max_icp_rms_sigma, require_lower_cost, max_cov_diag,
-                                   max_translation_jump_m, max_rotation_jump_deg)
+                                   degenerate_directions, max_translation_jump_m,
+                                   max_rotation_jump_deg)
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(DeformationGraphOptions, k, node_every_n_surfels, max_nodes,
                                    candidate_window, w_rot, w_reg, w_con, max_iterations,
                                    num_threads, min_mean_error_before, max_mean_error_after,
                                    max_relative_error_after, max_total_cost_after)
-NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(LocalLoopOptions, enabled, every_n_frames,
-                                   min_inactive_coverage, min_inlier_fraction, max_icp_rms_sigma,
-                                   max_cov_diag, max_translation_m, max_rotation_deg, grid_step_px,
-                                   w_rgb, min_correction_m, graph)
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(LocalLoopOptions, enabled, every_n_frames, min_inactive_coverage,
+                                   min_inlier_fraction, max_icp_rms_sigma, max_cov_diag,
+                                   max_translation_m, max_rotation_deg, grid_step_px, w_rgb,
+                                   min_correction_m, graph)
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(DenseSlamOptions, map, preprocess, fusion, tracker,
                                    prediction_max_depth, stable_tracking_coverage,
                                    constant_velocity_prior, retry_from_previous_pose,
                                    bootstrap_forward_step_m, bootstrap_forward_steps,
                                    max_frames_extrapolated, skip_repeated_depth,
-                                   fuse_at_caller_pose, refine_only_if_lower_cost, local_loop)
+                                   fuse_at_caller_pose, refine_only_if_lower_cost,
+                                   keep_caller_pose_where_degenerate, local_loop)
 }  // namespace hsdslam::dense
 
 namespace hsdslam::depth {
@@ -106,8 +111,13 @@ NLOHMANN_JSON_SERIALIZE_ENUM(HybridMode, {{HybridMode::kO, "O"},
                                           {HybridMode::kHL, "H+L"},
                                           {HybridMode::kDense, "dense"},
                                           {HybridMode::kSparse, "sparse"}})
+NLOHMANN_JSON_SERIALIZE_ENUM(SettleOnFinalPoses,
+                             {{SettleOnFinalPoses::kNever, "never"},
+                              {SettleOnFinalPoses::kWhenMostlySparse, "when-mostly-sparse"},
+                              {SettleOnFinalPoses::kAlways, "always"}})
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(HybridSlamOptions, mode, sparse, dense, deformation,
-                                   deform_on_loops, constraint_grid_cols, constraint_grid_rows)
+                                   deform_on_loops, constraint_grid_cols, constraint_grid_rows,
+                                   settle_on_final_poses)
 }  // namespace hsdslam::pipeline
 namespace hsdslam::pipeline {
 
@@ -192,8 +202,8 @@ static_assert(sizeof(hsdslam::sparse::SparseSlamOptions) == 304,
 static_assert(sizeof(hsdslam::dense::SurfelMapOptions) == 12, "a field was added: list it above");
 static_assert(sizeof(hsdslam::dense::PreprocessOptions) == 20, "a field was added: list it above");
 static_assert(sizeof(hsdslam::dense::FusionOptions) == 80, "a field was added: list it above");
-static_assert(sizeof(hsdslam::dense::TrackerOptions) == 136, "a field was added: list it above");
-static_assert(sizeof(hsdslam::dense::DenseSlamOptions) == 416, "a field was added: list it above");
+static_assert(sizeof(hsdslam::dense::TrackerOptions) == 144, "a field was added: list it above");
+static_assert(sizeof(hsdslam::dense::DenseSlamOptions) == 424, "a field was added: list it above");
 static_assert(sizeof(hsdslam::dense::LocalLoopOptions) == 136, "a field was added: list it above");
 static_assert(sizeof(hsdslam::dense::DeformationGraphOptions) == 80,
               "a field was added: list it above");
@@ -204,5 +214,5 @@ static_assert(sizeof(hsdslam::depth::ScaleRecoveryOptions) == 112,
               "a field was added: list it above");
 static_assert(sizeof(hsdslam::depth::DepthSourceOptions) == 520,
               "a field was added: list it above");
-static_assert(sizeof(hsdslam::pipeline::HybridSlamOptions) == 824,
+static_assert(sizeof(hsdslam::pipeline::HybridSlamOptions) == 832,
               "a field was added: list it above");

@@ -395,6 +395,7 @@ std::vector<std::string> HybridSystem::Columns() const {
           "loop_ms",
           "surfels",
           "dense_failure",
+          "dense_constrained_dims",
           "local_loop",
           "local_loop_ms",
           "local_loop_inactive_share",
@@ -435,6 +436,7 @@ FrameReport HybridSystem::Process(const io::Frame& frame, const cv::Mat& depth) 
                  Ms(r.ms_loop),
                  std::to_string(d.surfels),
                  dense::TrackingFailureName(d.tracking.why),
+                 std::to_string(d.tracking.constrained_directions),
                  dense::LocalLoopOutcomeName(d.local_loop.outcome),
                  Ms(d.local_loop.ms),
                  fmt::format("{:.3f}", d.local_loop.inactive_coverage),
@@ -503,6 +505,18 @@ void HybridSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) co
   s["stable_surfels"] = cloud.size();
   s["loops"] = loops;
   s["local_loops"] = local_loops_;  // outcome per frame it was tried on
+  if (const auto& settle = slam_.FinalPosesDeformation()) {
+    s["final_poses_deformation"] = {{"outcome", LoopOutcomeName(settle->outcome)},
+                                    {"detail", settle->detail},
+                                    {"constraints", settle->constraints},
+                                    {"nodes", settle->nodes},
+                                    {"mean_error_before_m", settle->mean_error_before_m},
+                                    {"mean_error_after_m", settle->mean_error_after_m},
+                                    {"ms", settle->ms}};
+    spdlog::info("map onto the final keyframe poses: {} (mean error {:.3f} -> {:.3f} m) {}",
+                 LoopOutcomeName(settle->outcome), settle->mean_error_before_m,
+                 settle->mean_error_after_m, settle->detail);
+  }
   s["median_ms"] = {{"sparse", io::Median(t_sparse_)},
                     {"dense", io::Median(t_dense_)},
                     {"total", io::Median(t_total_)}};
