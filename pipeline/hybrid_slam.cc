@@ -363,10 +363,16 @@ void HybridSlam::ProcessDense(const cv::Mat& image, const cv::Mat& depth, bool t
   }
 }
 
-void HybridSlam::FollowLocalLoop(const dense::DeformationGraph& graph, HybridFrameResult* res) {
-  for (HybridFrameResult& r : results_)
+void HybridSlam::BendKept(const dense::DeformationGraph& graph) {
+  // The trajectory so far bends with the map (each pose by its dense frame time).
+  for (HybridFrameResult& r : results_) {
     r.T_world_cam = graph.DeformPose(r.T_world_cam, r.dense.frame);
+  }
   for (auto& [frame, s] : keyframe_samples_) s.Bend(graph);
+}
+
+void HybridSlam::FollowLocalLoop(const dense::DeformationGraph& graph, HybridFrameResult* res) {
+  BendKept(graph);
   // The sparse world did not move: later sparse poses must land where the bent map now is.
   if (res->sparse.T_world_cam && worlds_tied_) {
     T_dense_sparse_ = res->dense.T_world_cam * res->sparse.T_world_cam->Inverse();
@@ -430,11 +436,7 @@ void HybridSlam::HandleLoop(const sparse::LoopEvent& event, size_t frame_index,
     return;
   }
   dense_->Deform(graph);
-  // The trajectory so far bends with the map (each pose by its dense frame time).
-  for (HybridFrameResult& r : results_) {
-    r.T_world_cam = graph.DeformPose(r.T_world_cam, r.dense.frame);
-  }
-  for (auto& [frame, s] : keyframe_samples_) s.Bend(graph);
+  BendKept(graph);
   record->outcome = LoopOutcome::kDeformed;
   record->ms = MsSince(t0);
 }

@@ -210,6 +210,8 @@ class HybridSlam {
   // The dense half of a frame, and which pose the frame gets (see PoseSource, PoseReason).
   void ProcessDense(const cv::Mat& image, const cv::Mat& depth, bool try_local_loop,
                     HybridFrameResult* res);
+  // The map was bent by `graph`: the poses and keyframe samples kept so far follow it.
+  void BendKept(const dense::DeformationGraph& graph);
   // A dense local loop bent the map: bend the poses kept so far with it and re-tie the worlds.
   void FollowLocalLoop(const dense::DeformationGraph& graph, HybridFrameResult* res);
   // Mode sparse: the sparse pose, or the last one.
