@@ -122,6 +122,22 @@ dense::DeformationGraphOptions LoopDeformationOptions() {
   return o;
 }
 
+dense::DeformationGraphOptions LoopBendOptions(const HybridSlamOptions& options,
+                                               const std::map<size_t, KeyFrameSamples>& samples) {
+  dense::DeformationGraphOptions o = options.deformation;
+  double sum = 0.0;
+  size_t n = 0;
+  for (const auto& [frame, kf] : samples) {
+    for (const Eigen::Vector3d& p : kf.p_cam) sum += p.norm();
+    n += kf.p_cam.size();
+  }
+  if (n > 0) {
+    o.max_mean_error_after =
+        std::max(o.max_mean_error_after, options.loop_error_per_range * sum / n);
+  }
+  return o;
+}
+
 KeyFrameSamples KeyFrameSamples::At(int dense_time, const geometry::SE3& T_dense_cam,
                                     std::vector<Eigen::Vector3d> p_cam) {
   KeyFrameSamples s;
@@ -178,6 +194,9 @@ void HybridSlamOptions::Check() const {
   }
   if (constraint_grid_cols < 1 || constraint_grid_rows < 1) {
     throw std::invalid_argument("pipeline: the constraint grid needs at least 1 x 1 cells");
+  }
+  if (!(loop_error_per_range >= 0.0 && loop_error_per_range < 1.0)) {
+    throw std::invalid_argument("pipeline: loop_error_per_range must be in [0, 1)");
   }
 }
 
@@ -416,7 +435,7 @@ void HybridSlam::HandleLoop(const sparse::LoopEvent& event, size_t frame_index,
     record->ms = MsSince(t0);
     return;
   }
-  dense::DeformationGraph graph(options_.deformation);
+  dense::DeformationGraph graph(LoopBendOptions(options_, keyframe_samples_));
   try {
     graph.SampleFromMap(dense_->map());
   } catch (const std::invalid_argument& e) {
@@ -474,18 +493,21 @@ void HybridSlam::Settle() {
     settle_.emplace();
     HandleLoop(event, results_.back().index, &*settle_);
   }
+  const bool keep = options_.settled_refinement == SettledRefinement::kKeep;
   // Bent onto them, the map and its poses agree with the final keyframes already.
-  if (settle_ && settle_->deformed()) return;
+  if (keep && settle_ && settle_->deformed()) return;
   std::map<size_t, geometry::SE3> final_by_frame;
   for (const sparse::TrajectoryEntry& e : sparse_->Trajectory()) {
     if (e.tracked) final_by_frame[e.index] = e.T_world_cam;
   }
-  // The frame's final sparse pose, in the dense world as the worlds are tied now, with the dense
-  // refinement the frame got. Frames without a sparse pose keep theirs.
+  // The frame's final sparse pose, in the dense world as the worlds are tied now (with the dense
+  // refinement the frame got, kKeep). Frames without a sparse pose keep theirs.
   for (HybridFrameResult& r : results_) {
     const auto f = final_by_frame.find(r.index);
     if (!r.sparse.T_world_cam || !r.T_sparsecam_cam || f == final_by_frame.end()) continue;
-    r.T_world_cam = T_dense_sparse_ * f->second * *r.T_sparsecam_cam;
+    r.T_world_cam = T_dense_sparse_ * f->second;
+    if (keep) r.T_world_cam = r.T_world_cam * *r.T_sparsecam_cam;
+    ++settled_frames_;
   }
 }
 

@@ -53,6 +53,8 @@ std::optional<HybridMode> ParseHybridMode(const std::string& name);
 
 // See HybridSlamOptions::settle_on_final_poses.
 enum class SettleOnFinalPoses { kNever, kWhenMostlySparse, kAlways };
+// See HybridSlamOptions::settled_refinement.
+enum class SettledRefinement { kDrop, kKeep };
 
 struct HybridSlamOptions {
   HybridMode mode = HybridMode::kHL;
@@ -61,6 +63,13 @@ struct HybridSlamOptions {
   // (dense.tracker.max_*_jump_*) counts as failed, and the frame is fused at the sparse pose.
   dense::DenseSlamOptions dense = HybridDenseOptions();
   dense::DeformationGraphOptions deformation = LoopDeformationOptions();
+  // A sparse loop's bend passes with a mean constraint error after of up to this fraction of the
+  // mean camera range of the keyframe depth samples, where that exceeds
+  // deformation.max_mean_error_after (0 = off). A pose error of angle a moves a sample at range r
+  // by a r, and depth noise grows with range: 0.005 is the error of a 0.3 deg rotation. Outdoors
+  // (samples at tens of metres) it admits bends that removed most of the error, which the 5 cm
+  // floor refused; indoors (2-3 m) the floor still rules.
+  double loop_error_per_range = 0.005;
   // false: a sparse loop only re-anchors the dense tracking (the map is not bent); mode kH
   // implies it.
   bool deform_on_loops = true;
@@ -70,14 +79,22 @@ struct HybridSlamOptions {
   int constraint_grid_rows = 3;
   // At Finish, the sparse side's final poses (after the local and global BAs that came after a
   // frame was fused) may carry over: (H+L) the map is bent onto the final keyframe poses like a
-  // loop, and the poses follow the bend; where that bend is rejected (or in O and H), each
-  // frame's pose becomes its final sparse pose with the frame's dense refinement on top.
+  // loop; each frame's pose becomes its final sparse pose (what it keeps of its dense
+  // refinement: settled_refinement).
   // kWhenMostlySparse does so when at most half the frames were refined by the dense alignment:
   // the trajectory is then the sparse tracker's, and its final poses are better than its online
   // ones (network depth on the loop render: ATE 0.738 -> 0.364 m). Where the dense alignment
   // refines most frames its poses are the better ones, and pulling them onto the sparse
   // keyframes made them worse (7-Scenes 0.0248 -> 0.0456 m; docs/BENCHMARKS.md).
   SettleOnFinalPoses settle_on_final_poses = SettleOnFinalPoses::kWhenMostlySparse;
+  // What a settled frame keeps of its dense refinement. kDrop: the frame takes its final sparse
+  // pose (also where the map bend passed). When few frames were refined, the refinements were
+  // measured against a map of the same depth, and they moved the frames away from the truth:
+  // predicted depth on the loop render, 152 of 927 frames refined, moved 0.18 m on average from
+  // their final sparse poses; dropping them took ATE 0.364 -> 0.356 m and t_rel 0.39 -> 0.32 %
+  // (docs/BENCHMARKS.md). kKeep: the poses follow a bend that passed; where it did not (or in
+  // O and H), the final sparse pose times the frame's refinement.
+  SettledRefinement settled_refinement = SettledRefinement::kDrop;
   void Check() const;
 };
 
@@ -93,6 +110,11 @@ struct KeyFrameSamples {
                             std::vector<Eigen::Vector3d> p_cam);
   void Bend(const dense::DeformationGraph& graph);
 };
+
+// The options a sparse loop's bend runs with: options.deformation, its error gate raised to
+// options.loop_error_per_range times the mean camera range of the keyframes' depth samples.
+dense::DeformationGraphOptions LoopBendOptions(const HybridSlamOptions& options,
+                                               const std::map<size_t, KeyFrameSamples>& samples);
 
 // Surface-to-surface constraints of one sparse loop: every keyframe's depth samples, from where
 // the dense map holds them (p_dense) to where the corrected sparse pose puts them, mapped
@@ -194,6 +216,8 @@ class HybridSlam {
   const std::vector<HybridLoopRecord>& Loops() const { return loops_; }
   // The map's deformation onto the final keyframe poses at Finish (settle_on_final_poses, H+L).
   const std::optional<HybridLoopRecord>& FinalPosesDeformation() const { return settle_; }
+  // Frames whose pose was re-expressed on their final sparse pose at Finish (0: not settled).
+  size_t SettledFrames() const { return settled_frames_; }
   const dense::SurfelMap& map() const { return dense_->map(); }
   const dense::DenseSlam& dense() const { return *dense_; }
   const sparse::SparseSlam& sparse() const { return *sparse_; }
@@ -227,6 +251,7 @@ class HybridSlam {
   geometry::SE3 T_dense_sparse_;
   bool worlds_tied_ = false;
   bool settled_ = false;
+  size_t settled_frames_ = 0;  // frames re-expressed on their final sparse poses
   std::optional<HybridLoopRecord> settle_;
   std::optional<geometry::SE3> last_sparse_, prev_sparse_;  // of the last two frames with a pose
   std::map<size_t, KeyFrameSamples> keyframe_samples_;      // by frame index

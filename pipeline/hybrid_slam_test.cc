@@ -106,9 +106,11 @@ TEST(HybridSlam, RefinesTheSparsePosesOfARenderedDrive) {
   options.sparse.depth_weight = 10.0;  // exact depth, as `hsdslam run --depth gt`
   options.dense.tracker.w_rgb = 0.0f;
   options.settle_on_final_poses = SettleOnFinalPoses::kAlways;  // checked at the end
+  options.settled_refinement = SettledRefinement::kKeep;
   // ... with the map left where it is (no bend passes), so the poses are re-expressed.
   options.deformation.max_mean_error_after = 0.0;
   options.deformation.max_relative_error_after = 0.0;
+  options.loop_error_per_range = 0.0;
   const RenderedDrive drive = RenderDrive(testing::kSanitizerBuild ? 12 : 40, options.sparse.orb);
   const std::vector<io::Frame>& frames = drive.frames;
   const size_t n = frames.size();
@@ -167,6 +169,60 @@ TEST(HybridSlam, RefinesTheSparsePosesOfARenderedDrive) {
     ++settled;
   }
   EXPECT_GE(settled, n * 8 / 10);
+  EXPECT_EQ(slam.SettledFrames(), settled);
+}
+
+// The bend gate grows with the samples' range outdoors; indoors the fixed floor rules.
+TEST(HybridSlam, LoopBendGateScalesWithTheSampleRange) {
+  HybridSlamOptions options;
+  const double floor = options.deformation.max_mean_error_after;
+  std::map<size_t, KeyFrameSamples> samples;
+  EXPECT_EQ(LoopBendOptions(options, samples).max_mean_error_after, floor);        // no samples yet
+  samples[3] = KeyFrameSamples::At(3, geometry::SE3(), {{0, 0, 10}, {0, 6, 8}});   // 10 m, 10 m
+  samples[9] = KeyFrameSamples::At(9, geometry::SE3(), {{0, 0, 40}, {0, 0, 20}});  // 40 m, 20 m
+  const double mean_range = 20.0;
+  EXPECT_NEAR(LoopBendOptions(options, samples).max_mean_error_after,
+              std::max(floor, options.loop_error_per_range * mean_range), 1e-12);
+  EXPECT_GT(LoopBendOptions(options, samples).max_mean_error_after, floor);
+  options.loop_error_per_range = 0.0;
+  EXPECT_EQ(LoopBendOptions(options, samples).max_mean_error_after, floor);
+  options.loop_error_per_range = 0.005;
+  std::map<size_t, KeyFrameSamples> indoor;
+  indoor[1] = KeyFrameSamples::At(1, geometry::SE3(), {{0, 0, 2}, {0, 0, 3}});
+  EXPECT_EQ(LoopBendOptions(options, indoor).max_mean_error_after, floor);
+  options.loop_error_per_range = -0.1;
+  EXPECT_THROW(options.Check(), std::invalid_argument);
+}
+
+// Settling with the default kDrop: every frame with a final sparse pose takes it, also the
+// refined ones, and also where the bend onto the final keyframes passed.
+TEST(HybridSlam, SettlingDropsTheRefinementByDefault) {
+  HybridSlamOptions options;
+  options.sparse.depth_weight = 10.0;
+  options.dense.tracker.w_rgb = 0.0f;
+  options.settle_on_final_poses = SettleOnFinalPoses::kAlways;
+  ASSERT_EQ(options.settled_refinement, SettledRefinement::kDrop);
+  const size_t n = testing::kSanitizerBuild ? 12 : 16;
+  const RenderedDrive drive = RenderDrive(n, options.sparse.orb);
+  HybridSlam slam(drive.seq->Camera(), drive.seq->Baseline(), drive.vocabulary, options);
+  size_t moved = 0;  // refined frames whose refinement moved them off the sparse pose
+  for (size_t i = 0; i < n; ++i) {
+    const io::Frame& f = drive.frames[i];
+    const HybridFrameResult r = slam.Process(f.color, f.gray, f.depth, i, f.timestamp);
+    moved += r.pose_source == PoseSource::kDense && r.T_sparsecam_cam &&
+             r.T_sparsecam_cam->Log().norm() > 1e-6;
+  }
+  slam.Finish();
+  EXPECT_GT(moved, 0u);
+  size_t checked = 0;
+  for (const sparse::TrajectoryEntry& e : slam.sparse().Trajectory()) {
+    const HybridFrameResult& r = slam.Results()[e.index];
+    if (!e.tracked || !r.sparse.T_world_cam) continue;
+    EXPECT_LT((r.T_world_cam.Inverse() * e.T_world_cam).Log().norm(), 1e-9) << e.index;
+    ++checked;
+  }
+  EXPECT_GT(checked, n / 2);
+  EXPECT_EQ(slam.SettledFrames(), checked);
 }
 
 TEST(HybridSlam, SurvivesFramesWithoutDepth) {

@@ -115,9 +115,11 @@ NLOHMANN_JSON_SERIALIZE_ENUM(SettleOnFinalPoses,
                              {{SettleOnFinalPoses::kNever, "never"},
                               {SettleOnFinalPoses::kWhenMostlySparse, "when-mostly-sparse"},
                               {SettleOnFinalPoses::kAlways, "always"}})
+NLOHMANN_JSON_SERIALIZE_ENUM(SettledRefinement, {{SettledRefinement::kDrop, "drop"},
+                                                 {SettledRefinement::kKeep, "keep"}})
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(HybridSlamOptions, mode, sparse, dense, deformation,
                                    deform_on_loops, constraint_grid_cols, constraint_grid_rows,
-                                   settle_on_final_poses)
+                                   settle_on_final_poses, settled_refinement, loop_error_per_range)
 }  // namespace hsdslam::pipeline
 namespace hsdslam::pipeline {
 
@@ -214,5 +216,5 @@ static_assert(sizeof(hsdslam::depth::ScaleRecoveryOptions) == 112,
               "a field was added: list it above");
 static_assert(sizeof(hsdslam::depth::DepthSourceOptions) == 520,
               "a field was added: list it above");
-static_assert(sizeof(hsdslam::pipeline::HybridSlamOptions) == 832,
+static_assert(sizeof(hsdslam::pipeline::HybridSlamOptions) == 848,
               "a field was added: list it above");

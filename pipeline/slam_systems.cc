@@ -505,6 +505,12 @@ void HybridSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) co
   s["stable_surfels"] = cloud.size();
   s["loops"] = loops;
   s["local_loops"] = local_loops_;  // outcome per frame it was tried on
+  if (slam_.SettledFrames() > 0) {
+    s["final_poses"] = {
+        {"frames", slam_.SettledFrames()},
+        {"refinement",
+         slam_.options().settled_refinement == SettledRefinement::kKeep ? "kept" : "dropped"}};
+  }
   if (const auto& settle = slam_.FinalPosesDeformation()) {
     s["final_poses_deformation"] = {{"outcome", LoopOutcomeName(settle->outcome)},
                                     {"detail", settle->detail},
