@@ -75,6 +75,19 @@ struct RenderedDrive {
   std::shared_ptr<const sparse::Vocabulary> vocabulary;
 };
 
+// Every frame the sparse tracker tracked, and that had a sparse pose online, has its final
+// sparse pose (to 1e-9); returns how many were checked.
+size_t ExpectFinalSparsePoses(const HybridSlam& slam) {
+  size_t checked = 0;
+  for (const sparse::TrajectoryEntry& e : slam.sparse().Trajectory()) {
+    const HybridFrameResult& r = slam.Results()[e.index];
+    if (!e.tracked || !r.sparse.T_world_cam) continue;
+    EXPECT_LT((r.T_world_cam.Inverse() * e.T_world_cam).Log().norm(), 1e-9) << e.index;
+    ++checked;
+  }
+  return checked;
+}
+
 RenderedDrive RenderDrive(size_t num_frames, const sparse::OrbExtractorOptions& orb) {
   synth::SynthOptions so;
   so.preset = synth::Preset::kShort;
@@ -214,13 +227,7 @@ TEST(HybridSlam, SettlingDropsTheRefinementByDefault) {
   }
   slam.Finish();
   EXPECT_GT(moved, 0u);
-  size_t checked = 0;
-  for (const sparse::TrajectoryEntry& e : slam.sparse().Trajectory()) {
-    const HybridFrameResult& r = slam.Results()[e.index];
-    if (!e.tracked || !r.sparse.T_world_cam) continue;
-    EXPECT_LT((r.T_world_cam.Inverse() * e.T_world_cam).Log().norm(), 1e-9) << e.index;
-    ++checked;
-  }
+  const size_t checked = ExpectFinalSparsePoses(slam);
   EXPECT_GT(checked, n / 2);
   EXPECT_EQ(slam.SettledFrames(), checked);
 }
@@ -306,14 +313,7 @@ TEST(HybridSlam, ModesOSparseAndDense) {
     if (mode == HybridMode::kO) {
       // Nothing refined, so settled on the final poses (kWhenMostlySparse): mode O's trajectory
       // is the sparse tracker's final one.
-      size_t checked = 0;
-      for (const sparse::TrajectoryEntry& e : slam.sparse().Trajectory()) {
-        const HybridFrameResult& r = slam.Results()[e.index];
-        if (!e.tracked || !r.sparse.T_world_cam) continue;
-        EXPECT_LT((r.T_world_cam.Inverse() * e.T_world_cam).Log().norm(), 1e-9) << e.index;
-        ++checked;
-      }
-      EXPECT_GT(checked, n / 2);
+      EXPECT_GT(ExpectFinalSparsePoses(slam), n / 2);
     }
     const auto [ate, path] = Ate(slam.Results(), frames);
     std::printf("mode %s: ATE %.4f m over %.1f m, %zu surfels\n", HybridModeName(mode).c_str(), ate,
