@@ -27,6 +27,14 @@ bool SameBits(const cv::Mat& a, const cv::Mat& b) {
 // stable-only model then fails the covariance gate on most frames.
 constexpr float kStableConfidenceNetwork = 3.0f;
 
+// Depth cut-off for relative (network) noise: the paper's KITTI setting (--d 40). Measured on the
+// loop render with `predicted` and the town network (docs/BENCHMARKS.md, 2026-12-21): beyond
+// 40 m a 5-10 % depth error is 2-4 m, and cutting there takes the map's points beyond 1 m of the
+// surface 7.7 -> 4.2 %, 11.0 -> 8.5 % (two seeds) and 23.1 -> 14.3 % (network). Other sources:
+// 80 m, about where rendered and KITTI scenes end.
+constexpr float kMaxDepthNetwork = 40.0f;
+constexpr float kMaxDepthOther = 80.0f;
+
 TrackerOptions RefinerOptions(const DenseSlamOptions& o) {
   TrackerOptions t = o.tracker;
   t.require_lower_cost = t.require_lower_cost || o.refine_only_if_lower_cost;
@@ -50,6 +58,10 @@ float DefaultStableConfidence(const io::DepthNoiseModel& noise) {
       break;
   }
   return 10.0f;
+}
+
+float DefaultMaxDepth(const io::DepthNoiseModel& noise) {
+  return noise.kind == io::DepthNoiseKind::kRelative ? kMaxDepthNetwork : kMaxDepthOther;
 }
 
 std::string TrackingInitName(TrackingInit init) {
@@ -80,11 +92,16 @@ void ResolveDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* optio
   if (options->fusion.noise.IsFromSource()) options->fusion.noise = noise;
   if (options->tracker.noise.IsFromSource()) options->tracker.noise = noise;
   if (options->map.c_stable == 0.0f) options->map.c_stable = DefaultStableConfidence(noise);
+  if (options->preprocess.max_depth == 0.0f) options->preprocess.max_depth = DefaultMaxDepth(noise);
+  if (options->prediction_max_depth == 0.0f) {
+    options->prediction_max_depth = DefaultMaxDepth(noise);
+  }
 }
 
 void MarkDepthNoiseFromSource(DenseSlamOptions* options) {
   options->fusion.noise = options->tracker.noise = io::DepthNoiseModel::FromSource();
   options->map.c_stable = 0.0f;
+  options->preprocess.max_depth = options->prediction_max_depth = 0.0f;
 }
 
 void DenseSlamOptions::Check() const {

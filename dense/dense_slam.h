@@ -67,11 +67,15 @@ struct DenseSlamOptions {
 // exact depth: ElasticFusion's 10. Relative (network) noise: see dense_slam.cc for the
 // measurement behind it.
 float DefaultStableConfidence(const io::DepthNoiseModel& noise);
+// The depth cut-off (fusion, tracking, model prediction) for a depth source's noise model: 40 m
+// for relative (network) noise, 80 m otherwise (the measurement is in dense_slam.cc).
+float DefaultMaxDepth(const io::DepthNoiseModel& noise);
 
 // Sets the noise model of fusion and tracking and the stable threshold for a depth source.
 void ApplyDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* options);
-// A configuration's placeholders: noise models marked from-source and c_stable 0 mean "what
-// the depth source states"; Resolve fills only those, so values a user set are kept.
+// A configuration's placeholders: noise models marked from-source, c_stable 0 and the depth
+// cut-offs 0 mean "what the depth source states"; Resolve fills only those, so values a user set
+// are kept.
 void MarkDepthNoiseFromSource(DenseSlamOptions* options);
 void ResolveDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* options);
 

@@ -385,10 +385,17 @@ TEST(DenseSlamOptions, ResolveDepthNoiseFillsOnlyPlaceholders) {
   EXPECT_EQ(o.fusion.noise.kind, io::DepthNoiseKind::kRelative);
   EXPECT_EQ(o.tracker.noise.kind, io::DepthNoiseKind::kConstant);
   EXPECT_EQ(o.map.c_stable, DefaultStableConfidence(relative));
+  EXPECT_EQ(o.preprocess.max_depth, 40.0f);  // network depth: the paper's KITTI cut-off
+  EXPECT_EQ(o.prediction_max_depth, 40.0f);
   EXPECT_NO_THROW(o.Check());
   o.map.c_stable = 4.0f;
   ResolveDepthNoise(io::DepthNoiseModel::Exact(), &o);
   EXPECT_EQ(o.map.c_stable, 4.0f);
+  EXPECT_EQ(o.preprocess.max_depth, 40.0f);  // set: kept
+  DenseSlamOptions exact;
+  MarkDepthNoiseFromSource(&exact);
+  ResolveDepthNoise(io::DepthNoiseModel::Exact(), &exact);
+  EXPECT_EQ(exact.preprocess.max_depth, 80.0f);
   EXPECT_EQ(o.fusion.noise.kind, io::DepthNoiseKind::kRelative);
 }
 

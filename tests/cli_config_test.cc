@@ -114,6 +114,28 @@ TEST_F(CliConfig, NoiseSetInTheFileIsKept) {
   EXPECT_EQ(written["dense"]["fusion"]["noise"]["kind"], "from-source");
 }
 
+// The depth cut-off follows the source (40 m for network-like relative noise, 80 m otherwise)
+// unless --depth-cutoff sets it.
+TEST_F(CliConfig, DepthCutoffFollowsTheSource) {
+  const std::pair<std::string, double> cases[] = {
+      {"dense --depth gt", 80.0},
+      {"dense --depth predicted", 40.0},
+      {"dense --depth predicted --depth-cutoff 25", 25.0},
+      {"run --depth predicted", 40.0},
+      {"run --depth gt --depth-cutoff 30", 30.0}};
+  int i = 0;
+  for (const auto& [args, cutoff] : cases) {
+    const fs::path out = dir_ / ("cutoff" + std::to_string(i++));
+    const testing::CliResult r =
+        Run(args.substr(0, args.find(' ')), args.substr(args.find(' ') + 1) +
+                                                " --frames 5 --no-render "
+                                                "--out " +
+                                                Quote(out));
+    ASSERT_EQ(r.code, 0) << args << "\n" << r.output;
+    EXPECT_EQ(ReadJson(out / "summary.json")["depth_cutoff_m"], cutoff) << args;
+  }
+}
+
 // The presets in configs/ load for every tracking command and set what they say.
 TEST_F(CliConfig, PresetsLoad) {
   const fs::path configs = fs::path(HSDSLAM_SOURCE_DIR) / "configs";

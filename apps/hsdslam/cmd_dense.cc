@@ -29,7 +29,7 @@ struct DenseArgs {
   size_t frames = 0;  // 0 = all
   size_t first = 0;
   // The library's defaults (the reasons are in dense/frame_to_model_tracker.h, dense_slam.h).
-  float max_depth = dense::DenseSlamOptions{}.prediction_max_depth;
+  float max_depth = 0.0f;  // 0: the depth source's default (dense::DefaultMaxDepth)
   float w_rgb = dense::TrackerOptions{}.w_rgb;  // ICP only: see TrackerOptions::w_rgb
   float icp_dist = dense::TrackerOptions{}.icp_max_dist_m;
   float icp_dist_rel = dense::TrackerOptions{}.icp_max_dist_rel;
@@ -48,8 +48,6 @@ struct DenseArgs {
 // Every option of a dense run, resolved for the sequence, as JSON (see config_cli.h).
 nlohmann::json DenseConfig(const DenseArgs& args, const io::Sequence& seq) {
   dense::DenseSlamOptions options;
-  options.preprocess.max_depth = args.max_depth;
-  options.prediction_max_depth = args.max_depth;
   options.tracker.w_rgb = args.w_rgb;
   options.tracker.icp_max_dist_m = args.icp_dist;
   options.tracker.icp_max_dist_rel = args.icp_dist_rel;
@@ -60,8 +58,10 @@ nlohmann::json DenseConfig(const DenseArgs& args, const io::Sequence& seq) {
   options.stable_tracking_coverage = args.stable_coverage;
   options.tracker.rotation_prealign = args.prealign;
   options.tracker.filtered_live_vertices = args.filtered_vertices;
-  // Noise and stable threshold follow the depth source unless the config file sets them.
+  // Noise, stable threshold and cut-off follow the depth source unless set (0 = the source's).
   dense::MarkDepthNoiseFromSource(&options);
+  options.preprocess.max_depth = args.max_depth;
+  options.prediction_max_depth = args.max_depth;
   return {{"command", "dense"},
           {"first", args.first},
           {"frames", args.frames},
@@ -110,7 +110,9 @@ void AddDenseCommand(CLI::App& app) {
       ->capture_default_str();
   sub->add_option("--first", args->first, "First frame to process")->capture_default_str();
   sub->add_option("--depth-cutoff", args->max_depth,
-                  "Fuse and track only depth up to this (metres; EF indoor default 3)")
+                  "Fuse and track only depth up to this (metres; 0 = the depth source's default: "
+                  "40 for network/predicted, 80 otherwise; EF's indoor value is 3)")
+      ->check(CLI::NonNegativeNumber)
       ->capture_default_str();
   sub->add_option("--w-rgb", args->w_rgb,
                   "Weight of the photometric term in the joint cost (the paper's 0.1; off by "

@@ -27,7 +27,7 @@ struct RunArgs {
   std::string sequence;
   std::string out;
   ViewerCliOptions viewer;
-  float max_depth = dense::DenseSlamOptions{}.prediction_max_depth;
+  float max_depth = 0.0f;  // 0: the depth source's default (dense::DefaultMaxDepth)
   float icp_max_rms = dense::TrackerOptions{}.max_icp_rms_sigma;
   std::string mode = pipeline::HybridModeName(pipeline::HybridSlamOptions{}.mode);
   float c_stable = 0.0f;  // 0: the depth source's default (dense::ResolveDepthNoise)
@@ -53,12 +53,12 @@ nlohmann::json HybridConfig(const RunArgs& args, const io::Sequence& seq) {
   // The dense side as `hsdslam dense` runs it (ICP only unless --w-rgb: colour is not registered
   // to depth on every dataset; see TrackerOptions::w_rgb).
   options.dense.tracker.w_rgb = args.w_rgb;
-  options.dense.preprocess.max_depth = args.max_depth;
-  options.dense.prediction_max_depth = args.max_depth;
   options.dense.tracker.max_icp_rms_sigma = args.icp_max_rms;
-  // Noise and stable threshold follow the depth source unless the config file sets them.
+  // Noise, stable threshold and cut-off follow the depth source unless set (0 = the source's).
   dense::MarkDepthNoiseFromSource(&options.dense);
   options.dense.map.c_stable = args.c_stable;
+  options.dense.preprocess.max_depth = args.max_depth;
+  options.dense.prediction_max_depth = args.max_depth;
   options.deform_on_loops = !args.no_deform;
   options.deformation.node_every_n_surfels = args.node_every;
   options.dense.local_loop.enabled = args.local_loops;
@@ -111,7 +111,10 @@ void AddRunCommand(CLI::App& app) {
   AddViewerCliOptions(*sub, args->viewer);
   AddDepthOptions(*sub, args->depth);
   AddSparseCliOptions(*sub, args->sparse);
-  sub->add_option("--depth-cutoff", args->max_depth, "Fuse and track only depth up to this (m)")
+  sub->add_option("--depth-cutoff", args->max_depth,
+                  "Fuse and track only depth up to this (m; 0 = the depth source's default: 40 "
+                  "for network/predicted, 80 otherwise)")
+      ->check(CLI::NonNegativeNumber)
       ->capture_default_str();
   sub->add_option("--mode", args->mode,
                   "O (fuse at the sparse poses), H (dense refinement, loops do not bend the map), "
