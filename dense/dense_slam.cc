@@ -23,9 +23,15 @@ bool SameBits(const cv::Mat& a, const cv::Mat& b) {
 
 // Stable threshold for network-like (relative) and stereo noise: measured on the loop render
 // (300 frames, docs/BENCHMARKS.md): 2 / 3 / 5 give completeness 48 / 43 / 37 % within 0.25 m and
-// accuracy 0.211 / 0.201 / 0.195 m. Exact depth keeps 10: 3 helped at 620x188 but at 320x96 the
-// stable-only model then fails the covariance gate on most frames.
+// accuracy 0.211 / 0.201 / 0.195 m. Exact depth takes 3 as well, and tracks against all active
+// surfels (coverage 0): its unconfirmed surfels are as good as its confirmed ones, and a car sees
+// a surface a few times before it leaves the 20-frame window, so EF's 10 removed most of the map
+// (loop render, two seeds: completeness within 0.1 m 25.7 -> 48 %, docs/BENCHMARKS.md).
+// Tracking against the stable surfels alone at 3 failed the covariance gate at 320x96.
 constexpr float kStableConfidenceNetwork = 3.0f;
+constexpr float kStableConfidenceExact = 3.0f;
+constexpr float kStableTrackingCoverageExact = 0.0f;
+constexpr float kStableTrackingCoverageOther = 0.5f;
 
 // Depth cut-off for relative (network) noise: the paper's KITTI setting (--d 40). Measured on the
 // loop render with `predicted` and the town network (docs/BENCHMARKS.md, 2026-12-21): beyond
@@ -51,13 +57,19 @@ float DefaultStableConfidence(const io::DepthNoiseModel& noise) {
     case io::DepthNoiseKind::kRelative:
     case io::DepthNoiseKind::kStereo:
       return kStableConfidenceNetwork;
+    case io::DepthNoiseKind::kExact:
+      return kStableConfidenceExact;
     case io::DepthNoiseKind::kConstant:
     case io::DepthNoiseKind::kStructuredLight:
-    case io::DepthNoiseKind::kExact:
     case io::DepthNoiseKind::kFromSource:
       break;
   }
   return 10.0f;
+}
+
+float DefaultStableTrackingCoverage(const io::DepthNoiseModel& noise) {
+  return noise.kind == io::DepthNoiseKind::kExact ? kStableTrackingCoverageExact
+                                                  : kStableTrackingCoverageOther;
 }
 
 float DefaultMaxDepth(const io::DepthNoiseModel& noise) {
@@ -85,6 +97,7 @@ void ApplyDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* options
   options->fusion.noise = noise;
   options->tracker.noise = noise;
   options->map.c_stable = DefaultStableConfidence(noise);
+  options->stable_tracking_coverage = DefaultStableTrackingCoverage(noise);
 }
 
 void ResolveDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* options) {
@@ -96,12 +109,16 @@ void ResolveDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* optio
   if (options->prediction_max_depth == 0.0f) {
     options->prediction_max_depth = DefaultMaxDepth(noise);
   }
+  if (options->stable_tracking_coverage < 0.0f) {
+    options->stable_tracking_coverage = DefaultStableTrackingCoverage(noise);
+  }
 }
 
 void MarkDepthNoiseFromSource(DenseSlamOptions* options) {
   options->fusion.noise = options->tracker.noise = io::DepthNoiseModel::FromSource();
   options->map.c_stable = 0.0f;
   options->preprocess.max_depth = options->prediction_max_depth = 0.0f;
+  options->stable_tracking_coverage = -1.0f;
 }
 
 void DenseSlamOptions::Check() const {

@@ -63,19 +63,22 @@ struct DenseSlamOptions {
   void Check() const;
 };
 
-// The stable-confidence threshold for a depth source's noise model. Structured light, LiDAR and
-// exact depth: ElasticFusion's 10. Relative (network) noise: see dense_slam.cc for the
-// measurement behind it.
+// The stable-confidence threshold for a depth source's noise model. Structured light and LiDAR:
+// ElasticFusion's 10. Relative (network), stereo and exact depth: 3 (see dense_slam.cc for the
+// measurements behind it).
 float DefaultStableConfidence(const io::DepthNoiseModel& noise);
+// DenseSlamOptions::stable_tracking_coverage for a source: 0 (always all active surfels) for
+// exact depth, 0.5 (EF's stable-only model once it covers half the image) otherwise.
+float DefaultStableTrackingCoverage(const io::DepthNoiseModel& noise);
 // The depth cut-off (fusion, tracking, model prediction) for a depth source's noise model: 40 m
 // for relative (network) noise, 80 m otherwise (the measurement is in dense_slam.cc).
 float DefaultMaxDepth(const io::DepthNoiseModel& noise);
 
 // Sets the noise model of fusion and tracking and the stable threshold for a depth source.
 void ApplyDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* options);
-// A configuration's placeholders: noise models marked from-source, c_stable 0 and the depth
-// cut-offs 0 mean "what the depth source states"; Resolve fills only those, so values a user set
-// are kept.
+// A configuration's placeholders: noise models marked from-source, c_stable 0, the depth
+// cut-offs 0 and stable_tracking_coverage -1 mean "what the depth source states"; Resolve fills
+// only those, so values a user set are kept.
 void MarkDepthNoiseFromSource(DenseSlamOptions* options);
 void ResolveDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* options);
 

@@ -396,6 +396,8 @@ TEST(DenseSlamOptions, ResolveDepthNoiseFillsOnlyPlaceholders) {
   MarkDepthNoiseFromSource(&exact);
   ResolveDepthNoise(io::DepthNoiseModel::Exact(), &exact);
   EXPECT_EQ(exact.preprocess.max_depth, 80.0f);
+  EXPECT_EQ(exact.stable_tracking_coverage, 0.0f);  // exact depth: track against all surfels
+  EXPECT_EQ(o.stable_tracking_coverage, 0.5f);
   EXPECT_EQ(o.fusion.noise.kind, io::DepthNoiseKind::kRelative);
 }
 

@@ -351,6 +351,7 @@ void DenseSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) con
   s["depth_noise"] = slam_.options().fusion.noise.Describe();
   s["stable_confidence"] = slam_.options().map.c_stable;
   s["depth_cutoff_m"] = slam_.options().preprocess.max_depth;
+  s["stable_tracking_coverage"] = slam_.options().stable_tracking_coverage;
   s["tracked"] = tracked_;
   s["failed"] = frames_ - tracked_ - repeated_;  // repeated depth frames are not failures
   s["surfels"] = slam_.map().size();
@@ -499,6 +500,7 @@ void HybridSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) co
   s["depth_noise"] = slam_.options().dense.fusion.noise.Describe();
   s["stable_confidence"] = slam_.options().dense.map.c_stable;
   s["depth_cutoff_m"] = slam_.options().dense.preprocess.max_depth;
+  s["stable_tracking_coverage"] = slam_.options().dense.stable_tracking_coverage;
   s["pose_source"] = sources_;
   s["pose_reason"] = reasons_;
   s["sparse_states"] = states_;

@@ -104,11 +104,12 @@ TEST_F(CliConfig, NoiseSetInTheFileIsKept) {
   nlohmann::json s = ReadJson(dir_ / "kept" / "summary.json");
   EXPECT_EQ(s["stable_confidence"], 4.5);
   EXPECT_NE(s["depth_noise"].get<std::string>().find("constant"), std::string::npos) << s;
-  // Without the file: gt's exact-depth model and its threshold.
+  // Without the file: gt's exact-depth model, its threshold and tracking against all surfels.
   r = Run("dense", "--depth gt --frames 5 --out " + Quote(dir_ / "source"));
   ASSERT_EQ(r.code, 0) << r.output;
   s = ReadJson(dir_ / "source" / "summary.json");
-  EXPECT_EQ(s["stable_confidence"], 10.0);
+  EXPECT_EQ(s["stable_confidence"], 3.0);
+  EXPECT_EQ(s["stable_tracking_coverage"], 0.0);
   EXPECT_NE(s["depth_noise"].get<std::string>().find("exact"), std::string::npos) << s;
   const nlohmann::json written = ReadJson(dir_ / "source" / "config.json");
   EXPECT_EQ(written["dense"]["fusion"]["noise"]["kind"], "from-source");

@@ -4,7 +4,6 @@
 
 #include <algorithm>
 #include <cmath>
-
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -14,6 +13,7 @@
 #include <string>
 
 #include "dense/surfel_map_io.h"
+#include "io/trajectory.h"
 #include "tests/cli.h"
 #include "tests/testing.h"
 
@@ -132,23 +132,28 @@ TEST_F(CliMap, DenseSavesTheFullSurfelMapThatReloadsByteIdentical) {
 TEST_F(CliMap, RunContinuesTheSavedHybridMapOrLocalisesInIt) {
   const fs::path& d = dir_;
   const int mapped = kFrames * 2 / 3, start = kFrames / 3;
-  testing::CliResult r = RunHsdslam("run " + Quote(d / "seq") + " --depth gt --frames " +
-                                    std::to_string(mapped) + " --no-render --no-viewer --save-map " +
-                                    Quote(d / "hmap") + " --out " + Quote(d / "h1"));
+  testing::CliResult r = RunHsdslam(
+      "run " + Quote(d / "seq") + " --depth gt --frames " + std::to_string(mapped) +
+      " --no-render --no-viewer --save-map " + Quote(d / "hmap") + " --out " + Quote(d / "h1"));
   ASSERT_EQ(r.code, 0) << r.output;
   for (const char* f : {"sparse.map", "surfels.map", "hybrid.map", "vocabulary.voc"}) {
     EXPECT_TRUE(fs::exists(d / "hmap" / f)) << f;
   }
   const nlohmann::json h1 = ReadJson(d / "h1" / "summary.json");
   const auto p1 = ReadTumPositions(d / "h1" / "trajectory.tum");
+  std::map<long, Eigen::Vector3d> gt;  // by stamp in ms
+  const io::Trajectory truth = io::ReadKittiTrajectory(d / "seq" / "poses" / "00.txt");
+  for (size_t i = 0; i < truth.size(); ++i) {
+    gt[std::lround(truth.stamps[i] * 1e3)] = truth.poses[i].Translation();
+  }
   for (const bool localize : {false, true}) {
     const fs::path out = d / (localize ? "h2l" : "h2");
     // Localisation adds nothing to the map, so it stays on mapped road: frames [start, mapped).
     const int frames = localize ? mapped - start : kFrames - start;
     r = RunHsdslam("run " + Quote(d / "seq") + " --depth gt --first " + std::to_string(start) +
-                   " --frames " + std::to_string(frames) + " --no-render --no-viewer --load-map " + Quote(d / "hmap") +
-                   (localize ? " --localize" : "") + " --save-map " + Quote(out / "map") +
-                   " --out " + Quote(out));
+                   " --frames " + std::to_string(frames) + " --no-render --no-viewer --load-map " +
+                   Quote(d / "hmap") + (localize ? " --localize" : "") + " --save-map " +
+                   Quote(out / "map") + " --out " + Quote(out));
     ASSERT_EQ(r.code, 0) << r.output;
     const nlohmann::json h2 = ReadJson(out / "summary.json");
     EXPECT_EQ(h2["frame_status"].value("relocalised", 0), 1) << h2.dump();
@@ -166,12 +171,13 @@ TEST_F(CliMap, RunContinuesTheSavedHybridMapOrLocalisesInIt) {
       m2.map.ForEach([&](const dense::Surfel& s) { ++(s.t0 >= m1.now ? born_after : loaded); });
       EXPECT_GT(born_after, 0u);
       EXPECT_GT(loaded, 0u) << "the loaded surfels are part of the continued map";
-      std::printf("continued map: %zu loaded surfels kept of %zu, %zu new\n", loaded,
-                  m1.map.size(), born_after);
+      std::printf("continued map: %zu loaded surfels kept of %zu, %zu new\n", loaded, m1.map.size(),
+                  born_after);
     }
     // Poses in the map's frame: where both runs went they agree without alignment (RMS within
-    // 0.1 m; single frames differ by up to 0.16 m on some CPUs, whose float paths in OpenCV
-    // change which refinements pass).
+    // 0.1 m), and no frame of the second run is far from the truth, whose frame the map's is
+    // (frame 0 at the origin). Single frames of the two runs differ by up to 0.36 m: where the
+    // dense alignment fails a frame takes its sparse pose, which at 320x96 can be that far off.
     int common = 0;
     double sum2 = 0, worst = 0;
     for (const auto& [t, p] : ReadTumPositions(out / "trajectory.tum")) {
@@ -180,12 +186,14 @@ TEST_F(CliMap, RunContinuesTheSavedHybridMapOrLocalisesInIt) {
       ++common;
       const double e = (it->second - p).norm();
       sum2 += e * e;
-      worst = std::max(worst, e);
+      worst = std::max(worst, (gt.at(std::lround(t * 1e3)) - p).norm());
     }
     EXPECT_EQ(common, mapped - start);
     const double rms = common > 0 ? std::sqrt(sum2 / common) : 0.0;
-    std::printf("%s: poses agree with the first run's to %.3f m RMS, %.3f m at worst\n",
-                localize ? "localize" : "continue", rms, worst);
+    std::printf(
+        "%s: poses agree with the first run's to %.3f m RMS; %.3f m from the truth at "
+        "worst\n",
+        localize ? "localize" : "continue", rms, worst);
     EXPECT_LT(rms, 0.1) << (localize ? "localize" : "continue");
     EXPECT_LT(worst, 0.25) << (localize ? "localize" : "continue");
   }
@@ -213,8 +221,8 @@ TEST_F(CliMap, BadMapFoldersAreClearErrors) {
   r = RunHsdslam("sparse " + Quote(d / "seq") + " --depth gt --frames 8 --save-map " +
                  Quote(d / "half") + " --out " + Quote(d / "half_run"));
   ASSERT_EQ(r.code, 0) << r.output;
-  r = RunHsdslam("run " + Quote(d / "seq") + " --depth gt --load-map " +
-                 Quote(d / "half") + " --no-render --no-viewer --out " + Quote(d / "bad4"));
+  r = RunHsdslam("run " + Quote(d / "seq") + " --depth gt --load-map " + Quote(d / "half") +
+                 " --no-render --no-viewer --out " + Quote(d / "bad4"));
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.output.find("hybrid.map"), std::string::npos) << r.output;
   EXPECT_EQ(r.output.find("terminate"), std::string::npos) << r.output;

@@ -38,7 +38,7 @@ struct DenseArgs {
   int bootstrap_steps = dense::DenseSlamOptions{}.bootstrap_forward_steps;
   bool no_render = false;
   bool keep_repeated = !dense::DenseSlamOptions{}.skip_repeated_depth;
-  float stable_coverage = dense::DenseSlamOptions{}.stable_tracking_coverage;
+  float stable_coverage = -1.0f;  // the depth source's (dense::DefaultStableTrackingCoverage)
   bool prealign = false;
   bool filtered_vertices = false;
   ConfigCli config;
@@ -55,13 +55,13 @@ nlohmann::json DenseConfig(const DenseArgs& args, const io::Sequence& seq) {
   options.constant_velocity_prior = !args.no_velocity_prior;
   options.bootstrap_forward_steps = args.bootstrap_steps;
   options.skip_repeated_depth = !args.keep_repeated;
-  options.stable_tracking_coverage = args.stable_coverage;
   options.tracker.rotation_prealign = args.prealign;
   options.tracker.filtered_live_vertices = args.filtered_vertices;
   // Noise, stable threshold and cut-off follow the depth source unless set (0 = the source's).
   dense::MarkDepthNoiseFromSource(&options);
   options.preprocess.max_depth = args.max_depth;
   options.prediction_max_depth = args.max_depth;
+  options.stable_tracking_coverage = args.stable_coverage;
   return {{"command", "dense"},
           {"first", args.first},
           {"frames", args.frames},
@@ -141,7 +141,9 @@ void AddDenseCommand(CLI::App& app) {
                 "repeated sensor frame gets the predicted pose and is skipped)");
   sub->add_option("--stable-coverage", args->stable_coverage,
                   "Track against stable surfels only while they cover this fraction of the image "
-                  "(0 = always all active surfels)")
+                  "(0 = always all active surfels; -1 = the depth source's default: 0 for gt, "
+                  "0.5 otherwise)")
+      ->check(CLI::Range(-1.0f, 1.0f))
       ->capture_default_str();
   sub->add_flag("--prealign", args->prealign, "Rotation-only photometric pre-alignment");
   sub->add_flag(

@@ -127,7 +127,7 @@ void AddRunCommand(CLI::App& app) {
       ->capture_default_str();
   sub->add_option("--stable-confidence", args->c_stable,
                   "Confidence at which a surfel is stable (0 = the depth source's default: 10 "
-                  "for sensor/LiDAR/gt, lower for network/predicted/stereo)")
+                  "for sensor/LiDAR, 3 for network/predicted/stereo/gt)")
       ->capture_default_str();
   sub->add_option("--icp-max-rms", args->icp_max_rms,
                   "Dense alignment fails above this RMS of the ICP residuals, in standard "
