@@ -274,6 +274,28 @@ void TrackerOptions::Check() const {
       !(max_rotation_jump_deg > 0.0f)) {
     throw std::invalid_argument("TrackerOptions: failure thresholds must be positive");
   }
+  if (!(min_relative_information >= 0.0) || !(min_relative_information < 1.0)) {
+    throw std::invalid_argument("TrackerOptions: min_relative_information must be in [0, 1)");
+  }
+}
+
+Vec6 RangeScaling(const Mat6& H) {
+  const double tt = H.topLeftCorner<3, 3>().trace(), rr = H.bottomRightCorner<3, 3>().trace();
+  if (!(tt > 0.0) || !(rr > 0.0) || !std::isfinite(tt) || !std::isfinite(rr)) {
+    return Vec6::Constant(std::numeric_limits<double>::quiet_NaN());
+  }
+  const double r = std::sqrt(rr / tt);
+  Vec6 s;
+  s << 1.0, 1.0, 1.0, 1.0 / r, 1.0 / r, 1.0 / r;
+  return s;
+}
+
+double RelativeInformation(const Mat6& H) {
+  const Vec6 s = RangeScaling(H);
+  if (!s.allFinite() || !H.allFinite()) return 0.0;
+  const Eigen::SelfAdjointEigenSolver<Mat6> eig(s.asDiagonal() * H * s.asDiagonal());
+  if (eig.info() != Eigen::Success || !(eig.eigenvalues()[5] > 0.0)) return 0.0;
+  return std::max(0.0, eig.eigenvalues()[0]) / eig.eigenvalues()[5];
 }
 
 double IcpResidual(const geometry::SE3& T_model_live, const Eigen::Vector3d& v_live,
@@ -560,8 +582,32 @@ geometry::SO3 RotationPrealign(const Level& lv, const geometry::SO3& start,
 // eigenvectors of the plain Hessian whose eigenvalue reaches 1 / max_cov_diag (so that the
 // covariance within them meets the gate).
 using Basis = Eigen::Matrix<double, 6, Eigen::Dynamic>;
+
+// ConstrainedBasis with the relative test: the eigenvectors of S H S (RangeScaling), mapped back
+// to xi = S xi', whose eigenvalue reaches min_relative_information x the largest and
+// max(s)^2 / max_cov_diag (so that the covariance within them still meets the gate).
+Basis RelativeBasis(const TrackerOptions& o, const Mat6& H_plain) {
+  const Vec6 s = RangeScaling(H_plain);
+  if (!s.allFinite() || !H_plain.allFinite()) return Basis(6, 0);
+  const Eigen::SelfAdjointEigenSolver<Mat6> eig(s.asDiagonal() * H_plain * s.asDiagonal());
+  if (eig.info() != Eigen::Success) return Basis(6, 0);
+  const double floor = std::max(o.min_relative_information * eig.eigenvalues()[5],
+                                s.maxCoeff() * s.maxCoeff() / o.max_cov_diag);
+  std::vector<int> keep;
+  for (int i = 0; i < 6; ++i) {
+    if (eig.eigenvalues()[i] >= floor) keep.push_back(i);
+  }
+  if (keep.size() == 6) return Mat6::Identity();
+  Basis B(6, static_cast<Eigen::Index>(keep.size()));
+  for (size_t j = 0; j < keep.size(); ++j) {
+    B.col(static_cast<Eigen::Index>(j)) = s.asDiagonal() * eig.eigenvectors().col(keep[j]);
+  }
+  return B;
+}
+
 Basis ConstrainedBasis(const TrackerOptions& o, const Mat6& H_plain) {
   if (o.degenerate_directions == DegenerateDirections::kReject) return Mat6::Identity();
+  if (o.min_relative_information > 0.0) return RelativeBasis(o, H_plain);
   const Eigen::SelfAdjointEigenSolver<Mat6> eig(H_plain);
   if (eig.info() != Eigen::Success) return Basis(6, 0);
   std::vector<int> keep;
@@ -627,6 +673,11 @@ void Judge(const TrackerOptions& o, const Accum& final_acc, const Mat6& cov, boo
     result->why = TrackingFailure::kPoorlyConstrained;
     result->failure =
         "pose poorly constrained (covariance " + std::to_string(result->max_cov_diag) + ")";
+  } else if (o.degenerate_directions == DegenerateDirections::kReject &&
+             result->relative_information < o.min_relative_information) {
+    result->why = TrackingFailure::kPoorlyConstrained;
+    result->failure = "pose poorly constrained (relative information " +
+                      std::to_string(result->relative_information) + ")";
   } else if (!(jump.Translation().norm() <= o.max_translation_jump_m) ||
              !(jump.Rotation().AngleRad() <= o.max_rotation_jump_deg * kDegToRad)) {
     result->why = TrackingFailure::kJump;
@@ -746,6 +797,7 @@ TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPre
   const Mat6 H_plain = evaluate(0, T, /*robust=*/false).Hessian();
   bool cov_ok = false;
   const Mat6 cov = Covariance(H_plain, basis, &cov_ok);
+  result.relative_information = RelativeInformation(H_plain);
   const geometry::SE3 T_world_cam = T_world_model * T;
   Judge(o, final_acc, cov, cov_ok, T_model_init.Inverse() * T, T_world_cam, min_inliers, &result);
   result.ok = result.failure.empty();

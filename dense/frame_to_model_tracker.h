@@ -67,6 +67,12 @@ struct TrackerOptions {
   // for an initial pose measured elsewhere (the sparse tracker's), not for a motion prior.
   bool require_lower_cost = false;
   double max_cov_diag = 1e-3;  // of the inverse Gauss-Newton Hessian
+  // A direction is also degenerate when the model pins it down much less than the best pinned
+  // one: its eigenvalue of the plain Hessian, rotations scaled by the points' range so that both
+  // read as point displacement (RelativeInformation), below this share of the largest. 0 = off.
+  // The gate above is absolute (metres^2 of plain least squares): a wide frame of many points
+  // passes it even where a flat road along a blank wall leaves the forward motion to a few.
+  double min_relative_information = 0.0;
   DegenerateDirections degenerate_directions = DegenerateDirections::kReject;
   float max_translation_jump_m = 0.3f;  // from the initial pose
   float max_rotation_jump_deg = 30.0f;
@@ -100,12 +106,21 @@ struct TrackingResult {
   double cost_init = 0.0, cost = 0.0;  // joint cost at the initial and the final pose
   double rgb_rms = 0.0;                // intensity units
   double max_cov_diag = 0.0;           // within the refined directions
+  double relative_information = 0.0;   // RelativeInformation of the final pose's plain Hessian
   int constrained_directions = 6;      // < 6 only with DegenerateDirections::kKeepInitial
   int iterations = 0;                  // Gauss-Newton steps taken over all levels
 };
 
 using Vec6 = Eigen::Matrix<double, 6, 1>;
 using Mat6 = Eigen::Matrix<double, 6, 6>;
+
+// The range r = sqrt(tr H_rot / tr H_trans) of a point-to-plane Hessian over xi = [rho; omega]
+// (a rotation moves a point at range r by r x angle), and S = diag(1, 1, 1, 1/r, 1/r, 1/r), so
+// that S H S is the information over displacements of the points in metres along each direction.
+Vec6 RangeScaling(const Mat6& H);
+// The smallest over the largest eigenvalue of S H S (1 = every direction equally pinned down, 0 =
+// a direction free); 0 when H is not finite or has no information.
+double RelativeInformation(const Mat6& H);
 
 // The rows the tracker's inner loop runs (in float) and the tests check (in double): the
 // point-to-plane residual of a live point p already in the model camera frame, and the Jacobian

@@ -230,6 +230,71 @@ TEST(Tracker, KeepInitialRefinesOnlyWhatTheModelConstrains) {
   EXPECT_FALSE(FrameToModelTracker(keep).Track(live, ModelPrediction{}, T0, T_init, cam).ok);
 }
 
+TEST(Tracker, RelativeInformationScalesRotationsByTheRange) {
+  Mat6 H = Vec6(1, 1, 1, 4, 4, 4).asDiagonal();  // range 2 m: S H S is the identity
+  EXPECT_NEAR(RangeScaling(H)[3], 0.5, 1e-12);
+  EXPECT_NEAR(RelativeInformation(H), 1.0, 1e-12);
+  H(2, 2) = 1e-3;                                    // the forward translation barely pinned down
+  EXPECT_NEAR(RelativeInformation(H), 1e-3, 1e-12);  // S H S = diag(1, 1, 1e-3, 2/3, 2/3, 2/3)
+  EXPECT_EQ(RelativeInformation(Mat6::Zero()), 0.0);
+  H(0, 0) = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_EQ(RelativeInformation(H), 0.0);
+  TrackerOptions o;
+  o.min_relative_information = 1.0;
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+}
+
+// A wall 2 m away with a 2 cm ripple: its slopes pin the sideways translations and the roll about
+// the optical axis down some 30 times less than the distance to the wall, yet inside the
+// covariance gate. The relative test finds them: kReject refuses the frame, kKeepInitial
+// keeps the guess's sideways offset and still corrects the distance.
+TEST(Tracker, RelativeTestFindsWeaklyPinnedDirections) {
+  const geometry::PinholeCamera cam(320, 240, 250, 250, 159.5, 119.5);
+  const cv::Mat bgr(240, 320, CV_8UC3, cv::Scalar(128, 128, 128));
+  auto wall = [&](const Vec3& c) {  // depth seen from a camera at c looking along +z
+    cv::Mat depth(240, 320, CV_32F);
+    for (int v = 0; v < 240; ++v) {
+      for (int u = 0; u < 320; ++u) {
+        const Vec3 d((u - 159.5) / 250, (v - 119.5) / 250, 1.0);
+        double t = 2.0 - c.z();
+        for (int it = 0; it < 8; ++it) {  // the ripple's surface z = 2 + a (sin kx + sin ky)
+          const Vec3 p = c + t * d;
+          t = 2.0 + 0.02 * (std::sin(12.0 * p.x()) + std::sin(12.0 * p.y())) - c.z();
+        }
+        depth.at<float>(v, u) = static_cast<float>(t);
+      }
+    }
+    return depth;
+  };
+  SurfelMap map;
+  const SE3 T0;
+  for (int k = 0; k < 3; ++k) {
+    Fuse(map, Preprocess(bgr, wall(Vec3::Zero()), cam, {}), Predict(map, cam, T0, k, {}), cam, T0,
+         k, {});
+  }
+  const ModelPrediction model = Predict(map, cam, T0, 3, {});
+  const InputFrame live = Preprocess(bgr, wall(Vec3(0.01, 0.0, 0.03)), cam, {});
+  const SE3 T_init(SO3(), Vec3(0.02, 0.0, 0.0));
+  const TrackingResult plain = FrameToModelTracker().Track(live, model, T0, T_init, cam);
+  ASSERT_TRUE(plain.ok) << plain.failure;
+  EXPECT_GT(plain.relative_information, 0.0);
+  EXPECT_LT(plain.relative_information, 0.1);
+  TrackerOptions o;
+  o.min_relative_information = 0.1;
+  const TrackingResult refused = FrameToModelTracker(o).Track(live, model, T0, T_init, cam);
+  EXPECT_FALSE(refused.ok);
+  EXPECT_EQ(refused.why, TrackingFailure::kPoorlyConstrained);
+  EXPECT_NE(refused.failure.find("relative information"), std::string::npos) << refused.failure;
+  o.degenerate_directions = DegenerateDirections::kKeepInitial;
+  const TrackingResult kept = FrameToModelTracker(o).Track(live, model, T0, T_init, cam);
+  ASSERT_TRUE(kept.ok) << kept.failure;
+  EXPECT_EQ(kept.constrained_directions, 3);
+  const Vec3 t = kept.T_world_cam.Translation();
+  EXPECT_NEAR(t.z(), 0.03, 2e-3);
+  EXPECT_NEAR(t.x(), 0.02, 2e-3);  // the guess's, not the true 0.01
+  EXPECT_NEAR(t.y(), 0.0, 2e-3);
+}
+
 // Whitened rows: with a relative noise model the Huber threshold and the RMS gate read in
 // standard deviations, so the same far-field misfit passes a coarse source and fails a fine one.
 TEST_F(TrackerScene, GatesReadWhitenedResiduals) {
