@@ -88,12 +88,13 @@ void LidarOptions::Check() const {
 void Renderer::DeviceDeleter::operator()(RTCDeviceTy* d) const { rtcReleaseDevice(d); }
 void Renderer::SceneDeleter::operator()(RTCSceneTy* s) const { rtcReleaseScene(s); }
 
-Renderer::Renderer(const Town& town, const LightOptions& light) : town_(town), light_(light) {
+Renderer::Renderer(const Town& town, const LightOptions& light, const char* embree_config)
+    : town_(town), light_(light) {
   light_.Check();
   const double el = Rad(light_.sun_elevation_deg), az = Rad(light_.sun_azimuth_deg);
   sun_dir_ = Vec3f(static_cast<float>(std::cos(el) * std::cos(az)),
                    static_cast<float>(std::cos(el) * std::sin(az)), static_cast<float>(std::sin(el)));
-  device_.reset(rtcNewDevice(nullptr));
+  device_.reset(rtcNewDevice(embree_config));
   if (!device_) throw std::runtime_error("Embree: cannot create a device");
   scene_.reset(rtcNewScene(device_.get()));
   for (const Mesh& mesh : town_.meshes) {

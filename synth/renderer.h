@@ -52,9 +52,17 @@ struct LidarOptions {
   void Check() const;
 };
 
+// Embree's kernels for each ISA round differently: on an AVX-512 CPU the best ISA (Embree's
+// default) gave other depth, image and surface bytes than on an AVX2 one, and the SLAM figures of
+// the default render moved with them (docs/BENCHMARKS.md, 2026-12-21). Capped at AVX2, every
+// x86-64 CPU with AVX2 renders the same bytes.
+inline constexpr const char* kEmbreeDeviceConfig = "max_isa=avx2";
+
 class Renderer {
  public:
-  Renderer(const Town& town, const LightOptions& light);
+  // `embree_config`: rtcNewDevice's configuration string.
+  Renderer(const Town& town, const LightOptions& light,
+           const char* embree_config = kEmbreeDeviceConfig);
   ~Renderer();
   Renderer(const Renderer&) = delete;
   Renderer& operator=(const Renderer&) = delete;

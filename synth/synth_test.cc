@@ -1,16 +1,17 @@
 #include "synth/synth.h"
 
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <fstream>
 #include <iterator>
+#include <opencv2/features2d.hpp>
+#include <opencv2/imgproc.hpp>
 #include <stdexcept>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
-#include <opencv2/features2d.hpp>
-#include <opencv2/imgproc.hpp>
 
 #include "io/depth_image.h"
 #include "io/error.h"
@@ -19,6 +20,7 @@
 #include "io/ply.h"
 #include "io/sequence.h"
 #include "io/trajectory.h"
+#include "synth/renderer.h"
 #include "tests/testing.h"
 
 namespace hsdslam::synth {
@@ -182,6 +184,36 @@ TEST(SynthTest, PredictedDepthIsNetworkLike) {
   for (double q : ratio) dev.push_back(std::abs(q / scale - 1));
   EXPECT_GT(Median(dev), 0.005);  // really corrupted
   EXPECT_LT(Median(dev), 0.15);   // but still useful
+}
+
+bool SameBytes(const cv::Mat& a, const cv::Mat& b) {
+  return a.size() == b.size() && a.type() == b.type() && a.isContinuous() && b.isContinuous() &&
+         std::equal(a.datastart, a.dataend, b.datastart);
+}
+
+// The default device renders the bytes of Embree's AVX2 kernels, whatever the CPU offers beyond
+// AVX2: on an AVX-512 CPU Embree's own choice gave other depth and images, so the default render
+// and every figure measured on it depended on the machine.
+TEST(SynthTest, RendersTheSameBytesOnEveryCpuWithAvx2) {
+  if (!__builtin_cpu_supports("avx2")) GTEST_SKIP() << "this CPU has no AVX2";
+  const SynthScene scene(SmallClean(Preset::kLoop, 320, 96));
+  const Renderer capped(scene.town(), LightOptions{});
+  const Renderer avx2(scene.town(), LightOptions{}, "isa=avx2");
+  const Renderer best(scene.town(), LightOptions{}, nullptr);
+  ViewOptions vo;
+  vo.want_geometry = true;
+  int differs_at_best = 0;
+  for (size_t i : {0, 40, 80}) {
+    const View a = capped.Render(scene.Camera(), scene.T_map_cam(i), vo);
+    const View b = avx2.Render(scene.Camera(), scene.T_map_cam(i), vo);
+    EXPECT_TRUE(SameBytes(a.depth, b.depth)) << i;
+    EXPECT_TRUE(SameBytes(a.radiance, b.radiance)) << i;
+    EXPECT_TRUE(SameBytes(a.points, b.points)) << i;
+    const View c = best.Render(scene.Camera(), scene.T_map_cam(i), vo);
+    differs_at_best += SameBytes(a.depth, c.depth) ? 0 : 1;
+  }
+  std::printf("Embree's best ISA on this CPU rendered %d of 3 depth maps differently\n",
+              differs_at_best);
 }
 
 TEST(SynthTest, SameSeedGivesIdenticalFilesAndAnotherSeedAnotherTown) {
