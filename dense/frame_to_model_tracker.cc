@@ -578,9 +578,6 @@ geometry::SO3 RotationPrealign(const Level& lv, const geometry::SO3& start,
   return Rot;
 }
 
-// The directions a step may move (columns, orthonormal): all six, or with kKeepInitial the
-// eigenvectors of the plain Hessian whose eigenvalue reaches 1 / max_cov_diag (so that the
-// covariance within them meets the gate).
 using Basis = Eigen::Matrix<double, 6, Eigen::Dynamic>;
 
 // ConstrainedBasis with the relative test: the eigenvectors of S H S (RangeScaling), mapped back
@@ -605,6 +602,9 @@ Basis RelativeBasis(const TrackerOptions& o, const Mat6& H_plain) {
   return B;
 }
 
+// The directions a step may move (columns, orthonormal): all six, or with kKeepInitial the
+// eigenvectors of the plain Hessian whose eigenvalue reaches 1 / max_cov_diag (so that the
+// covariance within them meets the gate); with min_relative_information, RelativeBasis.
 Basis ConstrainedBasis(const TrackerOptions& o, const Mat6& H_plain) {
   if (o.degenerate_directions == DegenerateDirections::kReject) return Mat6::Identity();
   if (o.min_relative_information > 0.0) return RelativeBasis(o, H_plain);
