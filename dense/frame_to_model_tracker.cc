@@ -580,12 +580,16 @@ geometry::SO3 RotationPrealign(const Level& lv, const geometry::SO3& start,
 
 using Basis = Eigen::Matrix<double, 6, Eigen::Dynamic>;
 
-// ConstrainedBasis with the relative test: the eigenvectors of S H S (RangeScaling), mapped back
-// to xi = S xi', whose eigenvalue reaches min_relative_information x the largest and
-// max(s)^2 / max_cov_diag (so that the covariance within them still meets the gate).
-Basis RelativeBasis(const TrackerOptions& o, const Mat6& H_plain) {
-  const Vec6 s = RangeScaling(H_plain);
-  if (!s.allFinite() || !H_plain.allFinite()) return Basis(6, 0);
+// The directions a step may move (columns): all six, or with kKeepInitial the eigenvectors of
+// S H S mapped back to xi = S xi' whose eigenvalue reaches max(s)^2 / max_cov_diag (so that the
+// covariance within them meets the gate) and min_relative_information x the largest. S is the
+// RangeScaling with the relative test, the identity without it (the plain Hessian's
+// orthonormal eigenvectors).
+Basis ConstrainedBasis(const TrackerOptions& o, const Mat6& H_plain) {
+  if (o.degenerate_directions == DegenerateDirections::kReject) return Mat6::Identity();
+  const bool relative = o.min_relative_information > 0.0;
+  const Vec6 s = relative ? RangeScaling(H_plain) : Vec6::Ones();
+  if (relative && (!s.allFinite() || !H_plain.allFinite())) return Basis(6, 0);
   const Eigen::SelfAdjointEigenSolver<Mat6> eig(s.asDiagonal() * H_plain * s.asDiagonal());
   if (eig.info() != Eigen::Success) return Basis(6, 0);
   const double floor = std::max(o.min_relative_information * eig.eigenvalues()[5],
@@ -594,30 +598,10 @@ Basis RelativeBasis(const TrackerOptions& o, const Mat6& H_plain) {
   for (int i = 0; i < 6; ++i) {
     if (eig.eigenvalues()[i] >= floor) keep.push_back(i);
   }
-  if (keep.size() == 6) return Mat6::Identity();
-  Basis B(6, static_cast<Eigen::Index>(keep.size()));
-  for (size_t j = 0; j < keep.size(); ++j) {
-    B.col(static_cast<Eigen::Index>(j)) = s.asDiagonal() * eig.eigenvectors().col(keep[j]);
-  }
-  return B;
-}
-
-// The directions a step may move (columns, orthonormal): all six, or with kKeepInitial the
-// eigenvectors of the plain Hessian whose eigenvalue reaches 1 / max_cov_diag (so that the
-// covariance within them meets the gate); with min_relative_information, RelativeBasis.
-Basis ConstrainedBasis(const TrackerOptions& o, const Mat6& H_plain) {
-  if (o.degenerate_directions == DegenerateDirections::kReject) return Mat6::Identity();
-  if (o.min_relative_information > 0.0) return RelativeBasis(o, H_plain);
-  const Eigen::SelfAdjointEigenSolver<Mat6> eig(H_plain);
-  if (eig.info() != Eigen::Success) return Basis(6, 0);
-  std::vector<int> keep;
-  for (int i = 0; i < 6; ++i) {
-    if (eig.eigenvalues()[i] >= 1.0 / o.max_cov_diag) keep.push_back(i);
-  }
   if (keep.size() == 6) return Mat6::Identity();  // the plain solve, bit for bit
   Basis B(6, static_cast<Eigen::Index>(keep.size()));
   for (size_t j = 0; j < keep.size(); ++j) {
-    B.col(static_cast<Eigen::Index>(j)) = eig.eigenvectors().col(keep[j]);
+    B.col(static_cast<Eigen::Index>(j)) = s.asDiagonal() * eig.eigenvectors().col(keep[j]);
   }
   return B;
 }
