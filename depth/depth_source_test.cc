@@ -250,6 +250,7 @@ struct Result {
   double raw_error = 0;    // |global scale of the predictions - 1|
   double fit_error = 0;    // after ground-plane scale, normal fitted
   double level_error = 0;  // after ground-plane scale, normal = camera up axis
+  double exact_error = 0;  // worst frame of the fit on the exact depth: |1.65 / height - 1|
 };
 
 // Frames spread over the 100-frame "short" drive: the synth's smooth distortion field drifts
@@ -265,11 +266,17 @@ Result GroundScaleOnRenderedDrive(uint64_t seed) {
   const synth::SynthScene scene(so);
   const double global = synth::PredictedDepthScale(so.predicted, seed);
   std::vector<double> fit, level;
+  Result r;
   GroundPlaneOptions g;
   GroundPlaneOptions gl = g;
   gl.fixed_normal = true;
   for (size_t i = 0; i < scene.NumFrames(); i += 10) {
     const synth::SynthFrame f = scene.RenderFrame(i, false, false);
+    if (auto s = GroundPlaneScale(f.depth, scene.Camera(), 1.65, g)) {
+      r.exact_error = std::max(r.exact_error, std::abs(*s - 1.0));
+    } else {
+      r.exact_error = 1.0;
+    }
     if (auto s = GroundPlaneScale(f.predicted_depth, scene.Camera(), 1.65, g)) fit.push_back(*s);
     if (auto s = GroundPlaneScale(f.predicted_depth, scene.Camera(), 1.65, gl)) {
       level.push_back(*s);
@@ -281,7 +288,6 @@ Result GroundScaleOnRenderedDrive(uint64_t seed) {
   ScaleSmoother sf(1000), sl(1000);
   for (const double s : fit) sf.Add(s);
   for (const double s : level) sl.Add(s);
-  Result r;
   r.raw_error = std::abs(global - 1.0);
   r.fit_error = std::abs(sf.Current().value_or(0) * global - 1.0);
   r.level_error = std::abs(sl.Current().value_or(0) * global - 1.0);
@@ -294,8 +300,11 @@ TEST(DepthSourceRendered, GroundPlaneScaleFixesTheGlobalScale) {
   // Seed 1: the predictions are 6.1% too large.
   const rendered::Result r = rendered::GroundScaleOnRenderedDrive(1);
   std::printf(
-      "rendered seed 1: global scale error raw %.4f, ground(fit) %.4f, ground(level) %.4f\n",
-      r.raw_error, r.fit_error, r.level_error);
+      "rendered seed 1: global scale error raw %.4f, ground(fit) %.4f, ground(level) %.4f; "
+      "exact depth, worst frame %.4f\n",
+      r.raw_error, r.fit_error, r.level_error, r.exact_error);
+  // On the exact depth the road is found in every frame: only the car's heave (1 cm) is left.
+  EXPECT_LT(r.exact_error, 0.01);
   EXPECT_GT(r.raw_error, 0.05);
   EXPECT_LT(r.level_error, 0.03);
   EXPECT_LT(r.fit_error, 0.035);

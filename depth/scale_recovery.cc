@@ -55,45 +55,92 @@ bool PlaneFromPoints(const std::vector<Eigen::Vector3d>& pts, Eigen::Vector3d* n
   return std::isfinite(*c);
 }
 
-// Ground with the normal fixed to (0, -1, 0): a 1-D RANSAC over the points' heights y.
-std::optional<GroundPlane> FitLevelGround(const std::vector<Eigen::Vector3d>& pts,
-                                          const GroundPlaneOptions& options) {
+struct PlaneScore {
+  int inliers = 0;     // residual within the threshold
+  double support = 0;  // sum of max(0, 1 - |r| / thr)
+};
+
+// The threshold scales with the plane's distance c: a relative depth error k moves a road
+// point by about k * c along the normal at any range.
+PlaneScore ScorePlane(const std::vector<Eigen::Vector3d>& pts, const Eigen::Vector3d& n, double c,
+                      const GroundPlaneOptions& options) {
+  const double thr = options.inlier_ratio * c;
+  PlaneScore s;
+  for (const auto& p : pts) {
+    const double r = std::abs(n.dot(p) + c);
+    if (r < thr) {
+      ++s.inliers;
+      s.support += 1 - r / thr;
+    }
+  }
+  return s;
+}
+
+// RANSAC over three-point planes within max_normal_angle_deg of up (one-point heights with a
+// fixed normal). A plane is scored by a triangular kernel of its residuals, not by its inlier
+// count: the threshold is sized for a network's noise, and at that size a plane tilted across
+// the road and a 0.15 m pavement holds more points within it than the road does, though fewer
+// close to it (on a rendered drive's exact depth the count gave scales of 0.95-1.05, the
+// kernel 0.99-1.01).
+std::optional<GroundPlane> RansacGroundPlane(const std::vector<Eigen::Vector3d>& pts,
+                                             const GroundPlaneOptions& options, double cos_max) {
   std::mt19937_64 rng(options.seed);
   std::uniform_int_distribution<size_t> pick(0, pts.size() - 1);
-  auto inliers = [&](double c, std::vector<double>* in) {
-    int k = 0;
-    for (const auto& p : pts) {
-      if (std::abs(p.y() - c) < options.inlier_ratio * c) {
-        ++k;
-        if (in) in->push_back(p.y());
-      }
-    }
-    return k;
-  };
-  int best = 0;
-  double best_c = 0;
+  std::optional<GroundPlane> best;
+  double best_support = 0;
   for (int it = 0; it < options.iterations; ++it) {
-    const double c = pts[pick(rng)].y();
-    if (!(c > 0)) continue;
-    const int k = inliers(c, nullptr);
-    if (k > best) {
-      best = k;
-      best_c = c;
+    const Eigen::Vector3d& a = pts[pick(rng)];
+    Eigen::Vector3d n(0, -1, 0);
+    if (!options.fixed_normal) {
+      const Eigen::Vector3d& b = pts[pick(rng)];  // one statement per draw: a fixed order
+      const Eigen::Vector3d& p = pts[pick(rng)];
+      n = (b - a).cross(p - a);
+      if (n.norm() < 1e-12) continue;
+      n.normalize();
+      if (n.y() > 0) n = -n;
+      if (-n.y() < cos_max) continue;  // not a ground-like plane
+    }
+    const double c = -n.dot(a);
+    if (!(c > 0)) continue;  // the camera must be above the plane
+    const PlaneScore s = ScorePlane(pts, n, c, options);
+    if (!best || s.support > best_support) {
+      best = GroundPlane{n, c, s.inliers, static_cast<int>(pts.size())};
+      best_support = s.support;
     }
   }
-  if (best < options.min_inlier_fraction * static_cast<double>(pts.size())) return std::nullopt;
-  for (int round = 0; round < 2; ++round) {
-    std::vector<double> in;
-    inliers(best_c, &in);
-    if (in.empty()) break;
-    best_c = io::Median(std::move(in));
+  if (!best || best->inliers < options.min_inlier_fraction * static_cast<double>(pts.size())) {
+    return std::nullopt;
   }
-  GroundPlane g;
-  g.normal = Eigen::Vector3d(0, -1, 0);
-  g.height = best_c;
-  g.inliers = inliers(best_c, nullptr);
-  g.samples = static_cast<int>(pts.size());
-  return g;
+  return best;
+}
+
+// Two rounds of refitting the points within the threshold: least squares for a fitted normal,
+// the median height for a fixed one. The wide inlier set averages a network's smooth depth
+// distortions; a kernel-weighted refit followed the densest patch of the road instead and
+// made the scale jitter more from frame to frame (docs/BENCHMARKS.md, "The ground plane is the
+// road").
+void RefinePlane(const std::vector<Eigen::Vector3d>& pts, const GroundPlaneOptions& options,
+                 double cos_max, GroundPlane* plane) {
+  for (int round = 0; round < 2; ++round) {
+    const double thr = options.inlier_ratio * plane->height;
+    std::vector<Eigen::Vector3d> in;
+    for (const auto& p : pts) {
+      if (std::abs(plane->normal.dot(p) + plane->height) < thr) in.push_back(p);
+    }
+    Eigen::Vector3d n = plane->normal;
+    double c = 0;
+    if (options.fixed_normal) {
+      std::vector<double> heights;
+      for (const auto& p : in) heights.push_back(p.y());
+      if (heights.empty()) return;
+      c = io::Median(std::move(heights));
+    } else if (!PlaneFromPoints(in, &n, &c)) {
+      return;
+    }
+    if (!(c > 0) || -n.y() < cos_max) return;
+    plane->normal = n;
+    plane->height = c;
+  }
 }
 
 }  // namespace
@@ -192,58 +239,11 @@ std::optional<GroundPlane> FitGroundPlane(const cv::Mat& depth,
   if (pts.size() < 30) return std::nullopt;
 
   const double cos_max = std::cos(options.max_normal_angle_deg * std::numbers::pi / 180.0);
-  std::mt19937_64 rng(options.seed);
-  std::uniform_int_distribution<size_t> pick(0, pts.size() - 1);
-  auto count_inliers = [&](const Eigen::Vector3d& n, double c, std::vector<Eigen::Vector3d>* in) {
-    const double thr = options.inlier_ratio * c;
-    int k = 0;
-    for (const auto& p : pts) {
-      if (std::abs(n.dot(p) + c) < thr) {
-        ++k;
-        if (in) in->push_back(p);
-      }
-    }
-    return k;
-  };
-  if (options.fixed_normal) return FitLevelGround(pts, options);
-  int best = 0;
-  Eigen::Vector3d best_n = Eigen::Vector3d::Zero();
-  double best_c = 0;
-  for (int it = 0; it < options.iterations; ++it) {
-    const Eigen::Vector3d& a = pts[pick(rng)];
-    const Eigen::Vector3d& b = pts[pick(rng)];
-    const Eigen::Vector3d& p = pts[pick(rng)];
-    Eigen::Vector3d n = (b - a).cross(p - a);
-    if (n.norm() < 1e-12) continue;
-    n.normalize();
-    if (n.y() > 0) n = -n;
-    if (-n.y() < cos_max) continue;  // not a ground-like plane
-    const double c = -n.dot(a);
-    if (!(c > 0)) continue;  // the camera must be above the plane
-    const int k = count_inliers(n, c, nullptr);
-    if (k > best) {
-      best = k;
-      best_n = n;
-      best_c = c;
-    }
-  }
-  if (best < options.min_inlier_fraction * static_cast<double>(pts.size())) return std::nullopt;
-  // Two refinement rounds: least-squares plane of the inliers, then inliers of that plane.
-  for (int round = 0; round < 2; ++round) {
-    std::vector<Eigen::Vector3d> in;
-    count_inliers(best_n, best_c, &in);
-    Eigen::Vector3d n;
-    double c = 0;
-    if (!PlaneFromPoints(in, &n, &c) || !(c > 0) || -n.y() < cos_max) break;
-    best_n = n;
-    best_c = c;
-  }
-  GroundPlane g;
-  g.normal = best_n;
-  g.height = best_c;
-  g.inliers = count_inliers(best_n, best_c, nullptr);
-  g.samples = static_cast<int>(pts.size());
-  return g;
+  auto plane = RansacGroundPlane(pts, options, cos_max);
+  if (!plane) return std::nullopt;
+  RefinePlane(pts, options, cos_max, &*plane);
+  plane->inliers = ScorePlane(pts, plane->normal, plane->height, options).inliers;
+  return plane;
 }
 
 std::optional<double> GroundPlaneScale(const cv::Mat& depth, const geometry::PinholeCamera& camera,

@@ -62,7 +62,9 @@ struct GroundPlane {
   int samples = 0;
 };
 
-// RANSAC plane on the back-projected band, refined by least squares on the inliers.
+// RANSAC plane on the back-projected band, scored by a triangular kernel of the residuals (so
+// a plane tilted across road and pavement loses to the road), refined by least squares on the
+// inliers.
 std::optional<GroundPlane> FitGroundPlane(const cv::Mat& depth,
                                           const geometry::PinholeCamera& camera,
                                           const GroundPlaneOptions& options);

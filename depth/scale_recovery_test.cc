@@ -58,6 +58,49 @@ TEST(ScaleRecovery, GroundPlaneOnExactDepth) {
   EXPECT_NEAR(plane->normal.y(), -1.0, 1e-4);
 }
 
+// A street seen from the right lane: road 1.65 m below the camera up to a kerb 2 m to the right,
+// a 0.15 m pavement beyond it, a facade 6 m to the right. The kerb is higher than the RANSAC
+// threshold (6 % of 1.65 m) but lower than twice it, so a plane tilted across road and pavement
+// holds more points within the threshold than the road does.
+cv::Mat RoadKerbAndPavementDepth(const geometry::PinholeCamera& cam) {
+  const double road = 1.65, pavement = 1.50, kerb_x = 2.0, facade_x = 6.0;
+  cv::Mat d = cv::Mat::zeros(cam.height(), cam.width(), CV_32F);
+  for (int v = 0; v < cam.height(); ++v) {
+    for (int u = 0; u < cam.width(); ++u) {
+      const double y = (v - cam.cy()) / cam.fy();  // ray direction (x, y, 1)
+      const double x = (u - cam.cx()) / cam.fx();
+      double z = y > 1e-3 ? road / y : 0.0;
+      if (x > 0 && (z == 0 || x * z > kerb_x)) {  // beyond the kerb line before the road
+        const double zk = kerb_x / x;             // the kerb's face
+        const double zp = y > 1e-3 ? pavement / y : 0.0;
+        if (y * zk > pavement) {
+          z = zk;
+        } else if (zp > 0 && x * zp < facade_x) {
+          z = zp;
+        } else {
+          z = facade_x / x;
+        }
+      }
+      if (z > 80) z = 0;
+      d.at<float>(v, u) = static_cast<float>(z);
+    }
+  }
+  return d;
+}
+
+TEST(ScaleRecovery, GroundPlaneIsTheRoadNotTheKerb) {
+  const auto cam = KittiLikeCamera();
+  const cv::Mat d = RoadKerbAndPavementDepth(cam);
+  for (const bool level : {false, true}) {
+    GroundPlaneOptions o;
+    o.fixed_normal = level;
+    const auto plane = FitGroundPlane(d, cam, o);
+    ASSERT_TRUE(plane.has_value());
+    EXPECT_NEAR(plane->height, 1.65, 0.005) << (level ? "level" : "fitted normal");
+    EXPECT_NEAR(plane->normal.y(), -1.0, 1e-5);
+  }
+}
+
 // Network-like depth: true depth times an unknown scale, with multiplicative noise, blurred edges
 // and holes. Ground-plane recovery must bring the global scale error under 3%.
 TEST(ScaleRecovery, GroundPlaneRecoversScaleOfNoisyDepth) {
