@@ -35,6 +35,7 @@ int main(int argc, char** argv) {
 
     pipeline::HybridSlamOptions options;  // the library's defaults, but depth trusted by its source
     options.sparse.depth_weight = pipeline::DefaultDepthWeight(depth_options.source);
+    options.sparse.depth_edge_threshold = pipeline::DefaultDepthEdge(depth_options.source);
     options.Check();
     pipeline::VocabularyChoice vocabulary =
         pipeline::LoadOrTrainVocabulary("", *seq, run.first, end, 20, options.sparse.orb);

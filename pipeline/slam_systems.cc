@@ -191,6 +191,16 @@ double DefaultDepthWeight(const std::string& depth_source) {
   return depth_source == "gt" ? 10.0 : 1.0;
 }
 
+// A network's depth (and the render's network-like channel) blurs silhouettes, so a corner there
+// reads a depth between foreground and background and the map grows too large. Dropping those
+// keypoints' depth took the length of three rendered loops from 1.013-1.016 x the truth to
+// 0.999 with `predicted` and the town network's ATE from 0.665 to 0.582 m; measured sources keep
+// every depth (7-Scenes' Kinect lost 0.2-1.2 mm of ATE with it; docs/BENCHMARKS.md).
+double DefaultDepthEdge(const std::string& depth_source) {
+  return depth_source == "network" || depth_source == "predicted" || depth_source == "file" ? 0.03
+                                                                                            : 0.0;
+}
+
 FrameStatus SparseFrameStatus(const sparse::FrameResult& r) {
   if (r.state != sparse::TrackingState::kOk) return FrameStatus::kLost;
   return r.method == sparse::TrackingMethod::kRelocalisation ? FrameStatus::kRelocalised

@@ -33,6 +33,9 @@ VocabularyChoice LoadOrTrainVocabulary(const std::string& file, const io::Sequen
 
 // Trust in depth for the sparse BA (SparseSlamOptions::depth_weight) by depth source name.
 double DefaultDepthWeight(const std::string& depth_source);
+// The keypoint depth-edge test (SparseSlamOptions::depth_edge_threshold) by depth source name:
+// on for network-like depth (network, predicted, file), off for measured depth.
+double DefaultDepthEdge(const std::string& depth_source);
 
 // Sparse tracking states of the runner's statuses: OK (relocalisation when that is how it got
 // there) or lost (not initialised, recently lost, lost).

@@ -47,8 +47,8 @@ struct SparseSlamOptions {
   // A keypoint whose depth neighbourhood is not locally planar (relative second difference of
   // inverse depth above this; jumps and holes) gets no depth and is treated as monocular: corners
   // on silhouettes read the background's depth half of the time. 0 keeps every depth (ORB-SLAM,
-  // and the default: on rendered drives 0.03 reduced the ~1 % scale bias but not the error of
-  // every sequence, and 7-Scenes lost 1 mm of ATE; docs/BENCHMARKS.md).
+  // the library's default); the commands take 0.03 for network-like depth, whose silhouettes are
+  // blurred (pipeline::DefaultDepthEdge, where the measurement is).
   double depth_edge_threshold = 0.0;
   // How far the depth maps are trusted, relative to ORB-SLAM's virtual stereo model. A depth d
   // becomes the right-image coordinate uR = u - w * b * fx / d, whitened by the keypoint's pixel

@@ -137,6 +137,27 @@ TEST_F(CliConfig, DepthCutoffFollowsTheSource) {
   }
 }
 
+// The keypoint depth-edge test follows the source (0.03 for network-like depth, off for measured
+// depth) unless --depth-edge sets it.
+TEST_F(CliConfig, DepthEdgeFollowsTheSource) {
+  const std::pair<std::string, double> cases[] = {{"sparse --depth gt", 0.0},
+                                                  {"sparse --depth predicted", 0.03},
+                                                  {"sparse --depth predicted --depth-edge 0", 0.0},
+                                                  {"sparse --depth gt --depth-edge 0.05", 0.05},
+                                                  {"run --depth predicted", 0.03}};
+  int i = 0;
+  for (const auto& [args, edge] : cases) {
+    const fs::path printed = dir_ / ("edge" + std::to_string(i++) + ".json");
+    const testing::CliResult r =
+        Run(args.substr(0, args.find(' ')),
+            args.substr(args.find(' ') + 1) + " --print-config > " + Quote(printed));
+    ASSERT_EQ(r.code, 0) << args << "\n" << Slurp(printed);
+    const nlohmann::json c = ReadJson(printed);
+    const nlohmann::json& sparse = c.contains("hybrid") ? c["hybrid"]["sparse"] : c["sparse"];
+    EXPECT_EQ(sparse["depth_edge_threshold"], edge) << args;
+  }
+}
+
 // The presets in configs/ load for every tracking command and set what they say.
 TEST_F(CliConfig, PresetsLoad) {
   const fs::path configs = fs::path(HSDSLAM_SOURCE_DIR) / "configs";

@@ -43,7 +43,9 @@ void AddSparseCliOptions(CLI::App& sub, SparseCliOptions& o) {
       ->capture_default_str();
   sub.add_option("--depth-edge", o.depth_edge,
                  "Drop keypoint depth where inverse depth around it is not locally planar by "
-                 "more than this fraction (silhouettes, holes; 0 keeps all)")
+                 "more than this fraction (silhouettes, holes; 0 keeps all; -1: 0.03 for network, "
+                 "predicted and file depth, else 0)")
+      ->check(CLI::Range(-1.0, 1.0))
       ->capture_default_str();
   sub.add_option("--th-depth", o.th_depth,
                  "Close/far split as a multiple of the baseline (ORB-SLAM ThDepth)")
@@ -64,7 +66,8 @@ void ApplySparseCliOptions(const SparseCliOptions& cli, const io::Sequence& seq,
   options->orb.num_features =
       cli.features > 0 ? cli.features : (seq.Camera().width() > 1000 ? 2000 : 1000);
   options->th_depth = cli.th_depth;
-  options->depth_edge_threshold = cli.depth_edge;
+  options->depth_edge_threshold =
+      cli.depth_edge >= 0 ? cli.depth_edge : pipeline::DefaultDepthEdge(depth_source);
   options->tracking.fps = seq.RateHz() > 0 ? seq.RateHz() : 30.0;
   options->deterministic = !cli.free_running;
   options->loops.deterministic = options->deterministic;  // so --print-config shows what runs

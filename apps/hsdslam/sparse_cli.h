@@ -26,7 +26,7 @@ struct SparseCliOptions {
   int features = 0;           // 0: 1000 below 1000 px width, else 2000
   double depth_weight = 0.0;  // 0: by depth source (pipeline::DefaultDepthWeight)
   double th_depth = sparse::SparseSlamOptions{}.th_depth;
-  double depth_edge = sparse::SparseSlamOptions{}.depth_edge_threshold;
+  double depth_edge = -1.0;  // < 0: by depth source (pipeline::DefaultDepthEdge)
   double baseline = 0.0;  // 0: the sequence's own, else the virtual bf
   bool free_running = false;
   bool no_loops = false;
@@ -37,8 +37,8 @@ struct SparseCliOptions {
 
 void AddSparseCliOptions(CLI::App& sub, SparseCliOptions& options);
 
-// The tracker's options from the flags, their 0s (features, depth weight) resolved for the
-// sequence's camera and the depth source.
+// The tracker's options from the flags, their 0s (features, depth weight) and the depth-edge
+// test's -1 resolved for the sequence's camera and the depth source.
 void ApplySparseCliOptions(const SparseCliOptions& cli, const io::Sequence& seq,
                            const std::string& depth_source, sparse::SparseSlamOptions* options);
 
