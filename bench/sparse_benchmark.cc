@@ -86,7 +86,7 @@ void BM_LocalBundleAdjustment(benchmark::State& state) {
   }
   state.counters["observations"] = static_cast<double>(observations);
 }
-BENCHMARK(BM_LocalBundleAdjustment)->Arg(5)->Arg(10)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_LocalBundleAdjustment)->Arg(5)->Arg(10)->Arg(30)->Unit(benchmark::kMillisecond);
 
 // Frames per second of the whole front end on TUM fr1/xyz (37 frames, decoded beforehand).
 void BM_TrackTum(benchmark::State& state) {

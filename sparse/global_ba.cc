@@ -89,6 +89,7 @@ GlobalBAResult GlobalBundleAdjustment(const MapSnapshot& s, int iterations,
   }
   if (!costs.empty()) {
     ceres::Solver::Options options = BundleAdjustmentSolverOptions(iterations);
+    options.linear_solver_ordering = PointsFirstOrdering(positions, poses);
     AbortCallback callback(abort);
     options.callbacks.push_back(&callback);
     ceres::Solver::Summary summary;

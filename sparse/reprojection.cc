@@ -56,6 +56,7 @@ ceres::Problem::Options CallerOwnedProblemOptions() {
   o.cost_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
   o.loss_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
   o.manifold_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
+  o.disable_all_safety_checks = true;
   return o;
 }
 

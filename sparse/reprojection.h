@@ -4,6 +4,7 @@
 
 #include <ceres/iteration_callback.h>
 #include <ceres/manifold.h>
+#include <ceres/ordered_groups.h>
 #include <ceres/problem.h>
 #include <ceres/sized_cost_function.h>
 #include <ceres/solver.h>
@@ -11,6 +12,7 @@
 #include <Eigen/Core>
 #include <array>
 #include <atomic>
+#include <memory>
 
 #include "geometry/se3.h"
 
@@ -80,8 +82,17 @@ class PoseOnlyReprojectionCost : public ceres::SizedCostFunction<kRows, 7> {
   Eigen::Vector3d p_;
 };
 
+// Points eliminated first. Given, it spares Ceres its independent-set search on every solve.
+template <class Points, class Poses>
+std::shared_ptr<ceres::ParameterBlockOrdering> PointsFirstOrdering(Points& points, Poses& poses) {
+  auto ordering = std::make_shared<ceres::ParameterBlockOrdering>();
+  for (auto& x : points) ordering->AddElementToGroup(x.data(), 0);
+  for (auto& x : poses) ordering->AddElementToGroup(x.data(), 1);
+  return ordering;
+}
+
 // Set-up shared by local and global BA. Costs, losses and the manifold are owned by the caller's
-// unique_ptrs.
+// unique_ptrs; the caller adds every block once (Ceres' safety checks are off).
 ceres::Problem::Options CallerOwnedProblemOptions();
 // Schur complement (sparse when SuiteSparse is there), one thread: the result must not depend on
 // the thread count.
