@@ -258,21 +258,35 @@ std::vector<Eigen::Vector3d> HybridSlam::SampleDepth(const cv::Mat& depth) const
   return out;
 }
 
+std::optional<sparse::PreparedFrame> HybridSlam::PrepareSparse(const cv::Mat& gray,
+                                                               const cv::Mat& depth, size_t index,
+                                                               double timestamp) const {
+  if (options_.mode == HybridMode::kDense) return std::nullopt;
+  return sparse_->Prepare(gray, depth, index, timestamp);
+}
+
 HybridFrameResult HybridSlam::Process(const cv::Mat& image, const cv::Mat& gray,
-                                      const cv::Mat& depth, size_t index, double timestamp) {
+                                      const cv::Mat& depth, size_t index, double timestamp,
+                                      std::optional<sparse::PreparedFrame> prepared) {
   HybridFrameResult res;
   res.index = index;
   res.timestamp = timestamp;
   const HybridMode mode = options_.mode;
 
   auto t0 = std::chrono::steady_clock::now();
+  double prepare_ms = 0;  // the extraction done before, counted as this frame's work
   if (mode != HybridMode::kDense) {
-    res.sparse = sparse_->ProcessFrame(gray, depth, index, timestamp);
+    if (prepared && prepared->index == index) {
+      prepare_ms = prepared->extract_ms;
+      res.sparse = sparse_->ProcessFrame(std::move(*prepared));
+    } else {
+      res.sparse = sparse_->ProcessFrame(gray, depth, index, timestamp);
+    }
   } else {
     res.sparse.index = index;
     res.sparse.timestamp = timestamp;
   }
-  res.ms_sparse = MsSince(t0);
+  res.ms_sparse = prepare_ms + MsSince(t0);
   if (mode == HybridMode::kSparse) {
     ProcessSparseOnly(&res);
     results_.push_back(res);

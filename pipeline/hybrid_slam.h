@@ -198,8 +198,14 @@ class HybridSlam {
   HybridSlam& operator=(const HybridSlam&) = delete;
 
   // image: CV_8UC3 BGR (or CV_8UC1); gray: CV_8UC1; depth: CV_32FC1 metres, 0 = invalid.
+  // `prepared`: this frame's PrepareSparse, if the caller ran it (e.g. on another thread).
   HybridFrameResult Process(const cv::Mat& image, const cv::Mat& gray, const cv::Mat& depth,
-                            size_t index, double timestamp);
+                            size_t index, double timestamp,
+                            std::optional<sparse::PreparedFrame> prepared = std::nullopt);
+  // The sparse side's work on a frame that reads no map (sparse::SparseSlam::Prepare): may run
+  // beside Process, one call at a time. None in dense mode (no sparse side).
+  std::optional<sparse::PreparedFrame> PrepareSparse(const cv::Mat& gray, const cv::Mat& depth,
+                                                     size_t index, double timestamp) const;
   void Finish();
 
   // Saved maps (a folder): sparse.map, surfels.map and hybrid.map (how the dense world sits in the

@@ -46,6 +46,15 @@ void SequenceRunnerOptions::Check() const {
   }
 }
 
+std::any SlamSystem::Prepare(const io::Frame& /*frame*/, const cv::Mat& /*depth*/) const {
+  return {};
+}
+
+FrameReport SlamSystem::ProcessPrepared(const io::Frame& frame, const cv::Mat& depth,
+                                        std::any /*prepared*/) {
+  return Process(frame, depth);
+}
+
 void SlamSystem::SaveMap(const fs::path& /*dir*/) const {
   throw std::invalid_argument("this system cannot save its map");
 }
@@ -195,9 +204,11 @@ struct Inputs {
   cv::Mat depth;
   double load_ms = 0, depth_ms = 0;
   std::vector<std::string> warnings;
+  std::any prepared;  // SlamSystem::Prepare's result
 };
 
-Inputs LoadInputs(const io::Sequence& seq, depth::DepthSource& source, size_t i) {
+Inputs LoadInputs(const io::Sequence& seq, depth::DepthSource& source, const SlamSystem& system,
+                  size_t i) {
   Inputs in;
   std::vector<std::string>* warnings = &in.warnings;
   auto t0 = Clock::now();
@@ -218,6 +229,11 @@ Inputs LoadInputs(const io::Sequence& seq, depth::DepthSource& source, size_t i)
   }
   in.depth = SanitiseDepth(in.depth, in.frame->gray.size(), warnings);
   in.depth_ms = io::MsSince(t0);
+  try {
+    in.prepared = system.Prepare(*in.frame, in.depth);
+  } catch (const std::exception&) {  // left to Process, which meets the same error and reports it
+    in.prepared.reset();
+  }
   return in;
 }
 
@@ -226,8 +242,9 @@ Inputs LoadInputs(const io::Sequence& seq, depth::DepthSource& source, size_t i)
 // order: the depth source sees the same calls in the same order as without it.
 class Prefetcher {
  public:
-  Prefetcher(const io::Sequence& seq, depth::DepthSource& source, size_t end, bool ahead)
-      : seq_(seq), source_(source), end_(end), ahead_(ahead) {}
+  Prefetcher(const io::Sequence& seq, depth::DepthSource& source, const SlamSystem& system,
+             size_t end, bool ahead)
+      : seq_(seq), source_(source), system_(system), end_(end), ahead_(ahead) {}
   ~Prefetcher() {
     if (pending_.valid()) pending_.wait();  // the source outlives no load of ours
   }
@@ -236,10 +253,10 @@ class Prefetcher {
 
   // The inputs of frame `i`, which must be the next frame of the range.
   Inputs Take(size_t i) {
-    Inputs in = pending_.valid() ? pending_.get() : LoadInputs(seq_, source_, i);
+    Inputs in = pending_.valid() ? pending_.get() : LoadInputs(seq_, source_, system_, i);
     if (ahead_ && i + 1 < end_) {
       pending_ = std::async(std::launch::async, LoadInputs, std::cref(seq_), std::ref(source_),
-                            i + 1);
+                            std::cref(system_), i + 1);
     }
     return in;
   }
@@ -247,6 +264,7 @@ class Prefetcher {
  private:
   const io::Sequence& seq_;
   depth::DepthSource& source_;
+  const SlamSystem& system_;
   size_t end_;
   bool ahead_;
   std::future<Inputs> pending_;
@@ -260,7 +278,9 @@ void ProcessFrame(Inputs in, SlamSystem& system, size_t i, const io::Sequence& s
   FrameReport report;
   report.status = FrameStatus::kSkipped;
   if (in.frame) {
-    report = system.Process(*in.frame, in.depth);
+    report = in.prepared.has_value()
+                 ? system.ProcessPrepared(*in.frame, in.depth, std::move(in.prepared))
+                 : system.Process(*in.frame, in.depth);
     warnings.insert(warnings.end(), report.warnings.begin(), report.warnings.end());
   }
   CountWarnings(i, warnings, log);
@@ -294,7 +314,7 @@ bool RunFrames(const io::Sequence& seq, depth::DepthSource& source, SlamSystem& 
   std::ofstream online = OpenOutput(options.out / "trajectory_online.tum");
   const size_t n = end - options.first;
   int last_decile = 0;
-  Prefetcher loader(seq, source, end, options.prefetch);
+  Prefetcher loader(seq, source, system, end, options.prefetch);
   for (size_t i = options.first; i < end; ++i) {
     if (stop != nullptr && stop->load()) return false;
     ProcessFrame(loader.Take(i), system, i, seq, log, frames_csv, online);

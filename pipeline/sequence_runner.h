@@ -9,6 +9,7 @@
 // plus whatever the system writes itself (maps, keyframes, loops).
 #pragma once
 
+#include <any>
 #include <atomic>
 #include <cstddef>
 #include <filesystem>
@@ -66,6 +67,14 @@ class SlamSystem {
   virtual std::vector<std::string> Columns() const = 0;
   // depth: CV_32FC1 metres aligned with the frame (0 = none), or empty when the source had none.
   virtual FrameReport Process(const io::Frame& frame, const cv::Mat& depth) = 0;
+  // Optional split of Process: Prepare does the part of a frame's work that reads no state of the
+  // system (the sparse tracker's feature extraction), so the runner can call it on its loading
+  // thread for the next frame while Process runs, one frame at a time and in frame order; then
+  // ProcessPrepared finishes the frame with its result and gives what Process would. An empty
+  // result (the default) means nothing was prepared.
+  virtual std::any Prepare(const io::Frame& frame, const cv::Mat& depth) const;
+  virtual FrameReport ProcessPrepared(const io::Frame& frame, const cv::Mat& depth,
+                                      std::any prepared);
   // Waits for background work (local mapping, loop closing) to settle.
   virtual void Finish() = 0;
   // Every frame that has a pose, in processing order, after all optimisation.

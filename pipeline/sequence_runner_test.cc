@@ -3,10 +3,12 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <any>
 #include <chrono>
 #include <cmath>
 #include <fstream>
 #include <limits>
+#include <mutex>
 #include <set>
 #include <sstream>
 #include <thread>
@@ -299,6 +301,47 @@ TEST(SequenceRunner, PrefetchingTheNextFrameChangesNoOutput) {
     rows.push_back(frames);
   }
   EXPECT_EQ(rows[0], rows[1]);
+}
+
+// Prepares each frame (fails on `bad`), and records what Process got.
+class PreparingSystem : public FakeSystem {
+ public:
+  std::set<size_t> bad;
+  mutable std::mutex mutex;
+  mutable std::vector<size_t> prepared_order;
+  std::vector<size_t> got_prepared, got_plain;
+
+  std::any Prepare(const io::Frame& frame, const cv::Mat& /*depth*/) const override {
+    std::lock_guard<std::mutex> lock(mutex);
+    prepared_order.push_back(frame.index);
+    if (bad.count(frame.index) > 0) throw std::invalid_argument("bad frame");
+    return frame.index * 10;
+  }
+  FrameReport ProcessPrepared(const io::Frame& frame, const cv::Mat& depth,
+                              std::any prepared) override {
+    EXPECT_EQ(std::any_cast<size_t>(prepared), frame.index * 10);
+    got_prepared.push_back(frame.index);
+    return FakeSystem::Process(frame, depth);
+  }
+  FrameReport Process(const io::Frame& frame, const cv::Mat& depth) override {
+    got_plain.push_back(frame.index);
+    return FakeSystem::Process(frame, depth);
+  }
+};
+
+TEST(SequenceRunner, PreparedWorkReachesItsFrameInOrder) {
+  for (const bool prefetch : {false, true}) {
+    FakeSequence seq(10, {4});  // frame 4 is unreadable: never prepared nor processed
+    CountingDepth depth;
+    PreparingSystem system;
+    system.bad = {6};  // Prepare throws: Process does the whole frame
+    SequenceRunnerOptions options = Options(testing::TempDir(prefetch ? "ahead" : "inline"));
+    options.prefetch = prefetch;
+    SequenceRunner(seq, depth, options).Run(system);
+    EXPECT_EQ(system.prepared_order, (std::vector<size_t>{0, 1, 2, 3, 5, 6, 7, 8, 9}));
+    EXPECT_EQ(system.got_prepared, (std::vector<size_t>{0, 1, 2, 3, 5, 7, 8, 9}));
+    EXPECT_EQ(system.got_plain, (std::vector<size_t>{6}));
+  }
 }
 
 TEST(SequenceRunner, RejectsABadRange) {

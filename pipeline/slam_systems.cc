@@ -221,7 +221,21 @@ std::vector<std::string> SparseSystem::Columns() const {
 }
 
 FrameReport SparseSystem::Process(const io::Frame& frame, const cv::Mat& depth) {
-  const sparse::FrameResult r = slam_.ProcessFrame(frame.gray, depth, frame.index, frame.timestamp);
+  return Report(slam_.ProcessFrame(frame.gray, depth, frame.index, frame.timestamp));
+}
+
+std::any SparseSystem::Prepare(const io::Frame& frame, const cv::Mat& depth) const {
+  return slam_.Prepare(frame.gray, depth, frame.index, frame.timestamp);
+}
+
+FrameReport SparseSystem::ProcessPrepared(const io::Frame& frame, const cv::Mat& depth,
+                                          std::any prepared) {
+  auto* p = std::any_cast<sparse::PreparedFrame>(&prepared);
+  if (p == nullptr || p->index != frame.index) return Process(frame, depth);
+  return Report(slam_.ProcessFrame(std::move(*p)));
+}
+
+FrameReport SparseSystem::Report(const sparse::FrameResult& r) {
   track_total_ms_ += r.total_ms;
   ++tracked_frames_;
   const std::string state = sparse::TrackingStateName(r.state);
@@ -417,9 +431,25 @@ std::vector<std::string> HybridSystem::Columns() const {
           "local_loop_correction_m"};
 }
 
+std::any HybridSystem::Prepare(const io::Frame& frame, const cv::Mat& depth) const {
+  auto p = slam_.PrepareSparse(frame.gray, depth, frame.index, frame.timestamp);
+  return p ? std::any(std::move(*p)) : std::any();
+}
+
+FrameReport HybridSystem::ProcessPrepared(const io::Frame& frame, const cv::Mat& depth,
+                                          std::any prepared) {
+  auto* p = std::any_cast<sparse::PreparedFrame>(&prepared);
+  if (p == nullptr) return Process(frame, depth);
+  return Report(frame, slam_.Process(frame.color.empty() ? frame.gray : frame.color, frame.gray,
+                                     depth, frame.index, frame.timestamp, std::move(*p)));
+}
+
 FrameReport HybridSystem::Process(const io::Frame& frame, const cv::Mat& depth) {
   const cv::Mat& image = frame.color.empty() ? frame.gray : frame.color;
-  const HybridFrameResult r = slam_.Process(image, frame.gray, depth, frame.index, frame.timestamp);
+  return Report(frame, slam_.Process(image, frame.gray, depth, frame.index, frame.timestamp));
+}
+
+FrameReport HybridSystem::Report(const io::Frame& frame, const HybridFrameResult& r) {
   const dense::DenseFrameResult& d = r.dense;
   FrameReport rep;
   rep.status = SparseFrameStatus(r.sparse);

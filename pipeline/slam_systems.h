@@ -47,6 +47,11 @@ class SparseSystem : public SlamSystem {
                const sparse::SparseSlamOptions& options);
   std::vector<std::string> Columns() const override;
   FrameReport Process(const io::Frame& frame, const cv::Mat& depth) override;
+  // The frame's ORB features (sparse::SparseSlam::Prepare), computed on the runner's loading
+  // thread.
+  std::any Prepare(const io::Frame& frame, const cv::Mat& depth) const override;
+  FrameReport ProcessPrepared(const io::Frame& frame, const cv::Mat& depth,
+                              std::any prepared) override;
   void Finish() override { slam_.Finish(); }
   std::vector<FinalPose> FinalTrajectory() const override;
   void WriteOutputs(const std::filesystem::path& out, nlohmann::json* summary) const override;
@@ -58,6 +63,8 @@ class SparseSystem : public SlamSystem {
   sparse::SparseSlamOptions options_;
   VocabularyChoice vocabulary_;
   sparse::SparseSlam slam_;
+  FrameReport Report(const sparse::FrameResult& r);
+
   std::map<std::string, size_t> states_;
   double track_total_ms_ = 0;
   size_t tracked_frames_ = 0;
@@ -94,6 +101,10 @@ class HybridSystem : public SlamSystem {
                const HybridSlamOptions& options, RenderOutputs render = {});
   std::vector<std::string> Columns() const override;
   FrameReport Process(const io::Frame& frame, const cv::Mat& depth) override;
+  // The sparse side's ORB features (HybridSlam::PrepareSparse) on the runner's loading thread.
+  std::any Prepare(const io::Frame& frame, const cv::Mat& depth) const override;
+  FrameReport ProcessPrepared(const io::Frame& frame, const cv::Mat& depth,
+                              std::any prepared) override;
   void Finish() override { slam_.Finish(); }
   std::vector<FinalPose> FinalTrajectory() const override;
   void WriteOutputs(const std::filesystem::path& out, nlohmann::json* summary) const override;
@@ -102,6 +113,8 @@ class HybridSystem : public SlamSystem {
   const HybridSlam& slam() const { return slam_; }
 
  private:
+  FrameReport Report(const io::Frame& frame, const HybridFrameResult& r);
+
   const io::Sequence& seq_;
   VocabularyChoice vocabulary_;
   HybridSlam slam_;

@@ -64,13 +64,12 @@ SparseSlam::~SparseSlam() {
 
 FrameResult SparseSlam::ProcessFrame(const cv::Mat& gray, const cv::Mat& depth, size_t index,
                                      double timestamp) {
+  return ProcessFrame(Prepare(gray, depth, index, timestamp));
+}
+
+PreparedFrame SparseSlam::Prepare(const cv::Mat& gray, const cv::Mat& depth, size_t index,
+                                  double timestamp) const {
   const auto t0 = std::chrono::steady_clock::now();
-  auto ms_since = [](std::chrono::steady_clock::time_point t) {
-    return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t).count();
-  };
-  FrameResult r;
-  r.index = index;
-  r.timestamp = timestamp;
   if (gray.empty() || gray.type() != CV_8UC1) {
     throw std::invalid_argument("sparse: frame " + std::to_string(index) +
                                 ": the grey image must be a non-empty CV_8UC1 image");
@@ -81,6 +80,31 @@ FrameResult SparseSlam::ProcessFrame(const cv::Mat& gray, const cv::Mat& depth, 
                                 " but the camera is " + std::to_string(calib_->camera.width()) +
                                 "x" + std::to_string(calib_->camera.height()));
   }
+  PreparedFrame p;
+  p.index = index;
+  p.timestamp = timestamp;
+  if (depth.empty()) p.warnings.push_back("no depth map: monocular observations only");
+  std::string warning;
+  p.features = ExtractFeatures(gray, depth, *extractor_, calib_, &warning);
+  if (!warning.empty()) p.warnings.push_back(warning);
+  if (p.features->N() < 50) {
+    p.warnings.push_back("only " + std::to_string(p.features->N()) +
+                         " features (black, saturated or textureless image?)");
+  }
+  p.extract_ms =
+      std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  return p;
+}
+
+FrameResult SparseSlam::ProcessFrame(PreparedFrame frame) {
+  const auto t0 = std::chrono::steady_clock::now();
+  auto ms_since = [](std::chrono::steady_clock::time_point t) {
+    return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t).count();
+  };
+  FrameResult r;
+  r.index = frame.index;
+  r.timestamp = frame.timestamp;
+  const double timestamp = frame.timestamp;
   if (!std::isfinite(timestamp)) {
     r.warnings.push_back("timestamp is not finite");
   } else if (last_timestamp_ && timestamp <= *last_timestamp_) {
@@ -88,24 +112,16 @@ FrameResult SparseSlam::ProcessFrame(const cv::Mat& gray, const cv::Mat& depth, 
                          std::to_string(*last_timestamp_) + ")");
   }
   if (std::isfinite(timestamp)) last_timestamp_ = timestamp;
-  if (depth.empty()) r.warnings.push_back("no depth map: monocular observations only");
-
-  std::string warning;
-  auto features = ExtractFeatures(gray, depth, *extractor_, calib_, &warning);
-  if (!warning.empty()) r.warnings.push_back(warning);
-  r.num_features = static_cast<int>(features->N());
-  if (features->N() < 50) {
-    r.warnings.push_back("only " + std::to_string(features->N()) +
-                         " features (black, saturated or textureless image?)");
-  }
-  r.extract_ms = ms_since(t0);
+  r.warnings.insert(r.warnings.end(), frame.warnings.begin(), frame.warnings.end());
+  r.num_features = static_cast<int>(frame.features->N());
+  r.extract_ms = frame.extract_ms;
   if (options_.deterministic) {
     const auto t_wait = std::chrono::steady_clock::now();
-    WaitForBackEnd(index);
+    WaitForBackEnd(frame.index);
     r.mapping_ms = ms_since(t_wait);
   }
 
-  const TrackResult t = tracking_->Track(std::move(features), index, timestamp);
+  const TrackResult t = tracking_->Track(std::move(frame.features), frame.index, timestamp);
   r.state = t.state;
   r.T_world_cam = t.T_world_cam;
   r.inliers = t.inliers;
@@ -121,10 +137,10 @@ FrameResult SparseSlam::ProcessFrame(const cv::Mat& gray, const cv::Mat& depth, 
       r.mapping_ms += ms_since(t1);
     }
     local_mapping_->InsertKeyFrame(t.new_keyframe);
-    if (options_.mapping.staged) pending_ba_frame_ = index;
+    if (options_.mapping.staged) pending_ba_frame_ = frame.index;
     if (options_.mapping.synchronous) r.mapping_ms += ms_since(t1);
   }
-  r.total_ms = ms_since(t0);
+  r.total_ms = r.extract_ms + ms_since(t0);
   return r;
 }
 

@@ -82,6 +82,15 @@ struct FrameResult {
          total_ms = 0;
 };
 
+// A frame's work that reads nothing of the map (input checks, ORB features): SparseSlam::Prepare.
+struct PreparedFrame {
+  std::shared_ptr<Features> features;
+  size_t index = 0;
+  double timestamp = 0;
+  std::vector<std::string> warnings;
+  double extract_ms = 0;
+};
+
 struct KeyFramePose {
   uint64_t id = 0;
   size_t frame_index = 0;
@@ -108,6 +117,13 @@ class SparseSlam {
   // gray: CV_8UC1; depth: CV_32FC1 metres aligned with gray, 0 = invalid, may be empty.
   FrameResult ProcessFrame(const cv::Mat& gray, const cv::Mat& depth, size_t index,
                            double timestamp);
+  // The same in two steps. Prepare reads no map state, so a caller may run it for the next frame
+  // on another thread while ProcessFrame runs (one Prepare at a time); the result is the same.
+  // Prepare throws std::invalid_argument for an image that is empty, not CV_8UC1 or of the wrong
+  // size.
+  PreparedFrame Prepare(const cv::Mat& gray, const cv::Mat& depth, size_t index,
+                        double timestamp) const;
+  FrameResult ProcessFrame(PreparedFrame frame);
   // Waits until local mapping has processed every keyframe.
   void Finish();
 
