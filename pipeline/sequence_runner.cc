@@ -232,7 +232,6 @@ Inputs LoadInputs(const io::Sequence& seq, depth::DepthSource& source, const Sla
   try {
     in.prepared = system.Prepare(*in.frame, in.depth);
   } catch (const std::exception&) {  // left to Process, which meets the same error and reports it
-    in.prepared.reset();
   }
   return in;
 }

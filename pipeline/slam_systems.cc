@@ -438,15 +438,15 @@ std::any HybridSystem::Prepare(const io::Frame& frame, const cv::Mat& depth) con
 
 FrameReport HybridSystem::ProcessPrepared(const io::Frame& frame, const cv::Mat& depth,
                                           std::any prepared) {
-  auto* p = std::any_cast<sparse::PreparedFrame>(&prepared);
-  if (p == nullptr) return Process(frame, depth);
-  return Report(frame, slam_.Process(frame.color.empty() ? frame.gray : frame.color, frame.gray,
-                                     depth, frame.index, frame.timestamp, std::move(*p)));
+  std::optional<sparse::PreparedFrame> sparse;
+  if (auto* p = std::any_cast<sparse::PreparedFrame>(&prepared)) sparse = std::move(*p);
+  const cv::Mat& image = frame.color.empty() ? frame.gray : frame.color;
+  return Report(frame, slam_.Process(image, frame.gray, depth, frame.index, frame.timestamp,
+                                     std::move(sparse)));
 }
 
 FrameReport HybridSystem::Process(const io::Frame& frame, const cv::Mat& depth) {
-  const cv::Mat& image = frame.color.empty() ? frame.gray : frame.color;
-  return Report(frame, slam_.Process(image, frame.gray, depth, frame.index, frame.timestamp));
+  return ProcessPrepared(frame, depth, {});
 }
 
 FrameReport HybridSystem::Report(const io::Frame& frame, const HybridFrameResult& r) {

@@ -60,11 +60,11 @@ class SparseSystem : public SlamSystem {
   const sparse::SparseSlam& slam() const { return slam_; }
 
  private:
+  FrameReport Report(const sparse::FrameResult& r);
+
   sparse::SparseSlamOptions options_;
   VocabularyChoice vocabulary_;
   sparse::SparseSlam slam_;
-  FrameReport Report(const sparse::FrameResult& r);
-
   std::map<std::string, size_t> states_;
   double track_total_ms_ = 0;
   size_t tracked_frames_ = 0;
