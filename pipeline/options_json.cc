@@ -23,8 +23,9 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(LoopClosingOptions, enabled, min_map_keyframe
                                    max_drift_deg_per_m, max_drift_slack_deg, global_ba_iterations,
                                    global_ba, deterministic, seed)
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(SparseSlamOptions, orb, tracking, mapping, loops,
-                                   global_ba_merge_frames, ba_lag_frames, th_depth, virtual_bf,
-                                   depth_edge_threshold, depth_weight, deterministic)
+                                   global_ba_merge_frames, ba_lag_frames, loop_detection_beside_ba,
+                                   th_depth, virtual_bf, depth_edge_threshold, depth_weight,
+                                   deterministic)
 }  // namespace hsdslam::sparse
 
 namespace hsdslam::io {
@@ -199,7 +200,7 @@ static_assert(sizeof(hsdslam::sparse::LocalMappingOptions) == 64,
               "a field was added: list it above");
 static_assert(sizeof(hsdslam::sparse::LoopClosingOptions) == 96,
               "a field was added: list it above");
-static_assert(sizeof(hsdslam::sparse::SparseSlamOptions) == 304,
+static_assert(sizeof(hsdslam::sparse::SparseSlamOptions) == 312,
               "a field was added: list it above");
 static_assert(sizeof(hsdslam::dense::SurfelMapOptions) == 12, "a field was added: list it above");
 static_assert(sizeof(hsdslam::dense::PreprocessOptions) == 20, "a field was added: list it above");
@@ -216,5 +217,5 @@ static_assert(sizeof(hsdslam::depth::ScaleRecoveryOptions) == 112,
               "a field was added: list it above");
 static_assert(sizeof(hsdslam::depth::DepthSourceOptions) == 520,
               "a field was added: list it above");
-static_assert(sizeof(hsdslam::pipeline::HybridSlamOptions) == 856,
+static_assert(sizeof(hsdslam::pipeline::HybridSlamOptions) == 864,
               "a field was added: list it above");

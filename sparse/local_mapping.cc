@@ -47,6 +47,14 @@ void LocalMapping::SetKeyFrameObserver(KeyFrameObserver observer) {
   observer_ = std::move(observer);
 }
 
+void LocalMapping::SetDetectionHooks(DetectionHooks hooks) {
+  if (options_.staged) {
+    throw std::logic_error("local mapping: detection beside the solve needs an unstaged schedule");
+  }
+  std::lock_guard<std::mutex> lock(queue_mutex_);
+  hooks_ = std::move(hooks);
+}
+
 LocalMappingStats LocalMapping::Stats() const {
   std::lock_guard<std::mutex> lock(stats_mutex_);
   return stats_;
@@ -163,9 +171,16 @@ void LocalMapping::Process(const std::shared_ptr<KeyFrame>& kf) {
   if (run_ba) job = LocalBAJob::Build(kf, map_, options_.ba, &ba);
   const double edit_ms = ms_since(t0);
   MarkMapUpdated();
+  DetectionHooks hooks;
+  {
+    std::lock_guard<std::mutex> lock(queue_mutex_);
+    hooks = hooks_;
+  }
+  if (hooks.begin) hooks.begin(kf);
   const auto t_ba = Clock::now();
   if (job) job->Solve(&abort_ba_);
   const double ba_ms = ms_since(t_ba);
+  if (hooks.wait) hooks.wait();
   WaitForApply();
   const auto t_apply = Clock::now();
   if (job) ba = job->Apply(map_);
@@ -199,11 +214,13 @@ void LocalMapping::HandOver(const std::shared_ptr<KeyFrame>& kf) {
     if (!bad) database_.Add(kf->id(), kf->features().bow);
   }
   KeyFrameObserver observer;
+  bool early = false;
   {
     std::lock_guard<std::mutex> lock(queue_mutex_);
     observer = observer_;
+    early = static_cast<bool>(hooks_.begin);
   }
-  if (observer && !bad) observer(kf);
+  if (observer && (!bad || early)) observer(kf);
 }
 
 void LocalMapping::ProcessNewKeyFrame(const std::shared_ptr<KeyFrame>& kf) {

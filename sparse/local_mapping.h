@@ -60,6 +60,15 @@ class LocalMapping {
  public:
   // Receives every keyframe once local mapping is done with it (the loop closer's entry point).
   using KeyFrameObserver = std::function<void(const std::shared_ptr<KeyFrame>&)>;
+  // Loop detection beside the BA's solve: `begin` is called once a keyframe's map edits are done
+  // and its BA is about to solve on a copy, `wait` before that result is written back, so the
+  // detector reads the map as the edits left it while nothing writes it. Only for callers that
+  // touch the map only after WaitUntilIdle() (deterministic, not staged). With hooks set, the
+  // observer also receives a keyframe culled meanwhile (the detector waits for it).
+  struct DetectionHooks {
+    std::function<void(const std::shared_ptr<KeyFrame>&)> begin;
+    std::function<void()> wait;
+  };
 
   LocalMapping(const LocalMappingOptions& options, Map& map, KeyFrameDatabase& database);
   ~LocalMapping();
@@ -88,6 +97,7 @@ class LocalMapping {
   // Stops the thread after the queued keyframes are processed.
   void Shutdown();
   void SetKeyFrameObserver(KeyFrameObserver observer);
+  void SetDetectionHooks(DetectionHooks hooks);  // throws std::logic_error when staged
   LocalMappingStats Stats() const;
 
  private:
@@ -110,6 +120,7 @@ class LocalMapping {
   Map& map_;
   KeyFrameDatabase& database_;
   KeyFrameObserver observer_;
+  DetectionHooks hooks_;  // guarded by queue_mutex_
 
   mutable std::mutex queue_mutex_;
   std::condition_variable queue_cv_, idle_cv_;

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <random>
 #include <stdexcept>
+#include <tuple>
 #include <unordered_map>
 #include <unordered_set>
 
@@ -128,6 +129,11 @@ struct LoopClosing::Verified {
   int coincidences = 0;
 };
 
+struct LoopClosing::Detection {
+  std::optional<Verified> accepted;  // a loop verified by enough keyframes
+  double detect_ms = 0;
+};
+
 struct LoopClosing::GlobalBAJob {
   size_t loop_index = 0;
   size_t frame_index = 0;
@@ -152,9 +158,30 @@ void LoopClosing::InsertKeyFrame(const std::shared_ptr<KeyFrame>& kf) {
   {
     std::lock_guard<std::mutex> lock(queue_mutex_);
     if (stop_) return;
-    queue_.push_back(kf);
+    if (early_kf_ == kf) {
+      early_released_ = true;
+    } else {
+      queue_.emplace_back(kf, false);
+    }
   }
-  queue_cv_.notify_one();
+  queue_cv_.notify_all();
+}
+
+void LoopClosing::BeginKeyFrame(const std::shared_ptr<KeyFrame>& kf) {
+  if (!options_.enabled || !kf) return;
+  {
+    std::lock_guard<std::mutex> lock(queue_mutex_);
+    if (stop_) return;
+    if (early_kf_) throw std::logic_error("LoopClosing: one early keyframe at a time");
+    early_kf_ = kf;
+    queue_.emplace_back(kf, true);
+  }
+  queue_cv_.notify_all();
+}
+
+void LoopClosing::WaitForDetection() {
+  std::unique_lock<std::mutex> lock(queue_mutex_);
+  detected_cv_.wait(lock, [this] { return !early_kf_ || early_detected_ || finished_; });
 }
 
 void LoopClosing::WaitUntilIdle() {
@@ -165,6 +192,7 @@ void LoopClosing::WaitUntilIdle() {
 void LoopClosing::Run() {
   for (;;) {
     std::shared_ptr<KeyFrame> kf;
+    bool early = false;
     {
       std::unique_lock<std::mutex> lock(queue_mutex_);
       queue_cv_.wait(lock, [this] { return stop_ || !queue_.empty(); });
@@ -172,11 +200,15 @@ void LoopClosing::Run() {
         finished_ = true;
         break;
       }
-      kf = queue_.front();
+      std::tie(kf, early) = queue_.front();
       queue_.pop_front();
       busy_ = true;
     }
-    ProcessKeyFrame(kf);
+    if (early) {
+      ProcessEarly(kf);
+    } else {
+      ProcessKeyFrame(kf);
+    }
     {
       std::lock_guard<std::mutex> lock(queue_mutex_);
       busy_ = false;
@@ -184,6 +216,7 @@ void LoopClosing::Run() {
     idle_cv_.notify_all();
   }
   idle_cv_.notify_all();
+  detected_cv_.notify_all();
 }
 
 void LoopClosing::Shutdown() {
@@ -492,115 +525,165 @@ bool LoopClosing::RefineHypothesis(const std::shared_ptr<KeyFrame>& kf, Hypothes
 }
 
 bool LoopClosing::ProcessKeyFrame(const std::shared_ptr<KeyFrame>& kf) {
-  const auto t0 = Clock::now();
   std::vector<LoopEvent> events;
   std::shared_ptr<GlobalBAJob> new_job;
   {
     const std::unique_lock<std::mutex> lock = LockMapWithMappingIdle();
-    if (!kf || kf->bad() || !kf->features().has_bow) return false;
-    size_t verified = 0, rejected = 0;
-    std::optional<Verified> accepted;
-    bool hypothesis_alive = false;
-    if (static_cast<int>(map_.NumKeyFrames()) >= options_.min_map_keyframes) {
-      if (hypothesis_) {
-        if (RefineHypothesis(kf, hypothesis_.get())) {
-          hypothesis_alive = true;
-          if (hypothesis_->coincidences >= options_.min_coincidences) {
-            Verified v;
-            v.loop_kf = hypothesis_->loop_kf;
-            v.window = hypothesis_->window;
-            v.T_cw_hat = hypothesis_->T_cw_hat;
-            v.matches = hypothesis_->matches;
-            for (const auto& mp : v.matches) v.num_matches += mp ? 1 : 0;
-            v.coincidences = hypothesis_->coincidences;
-            accepted = std::move(v);
-          }
-        } else if (++hypothesis_->failures >= 2) {
-          hypothesis_.reset();
-        }
-      }
-      if (!accepted && !hypothesis_alive) {
-        for (const auto& cand : DetectCandidates(kf)) {
-          ++verified;
-          std::optional<Verified> v = VerifyCandidate(kf, cand);
-          if (!v) {
-            ++rejected;
-            continue;
-          }
-          if (v->coincidences >= options_.min_coincidences) {
-            accepted = std::move(v);
-            break;
-          }
-          if (!hypothesis_ || v->coincidences > hypothesis_->coincidences) {
-            hypothesis_ = std::make_unique<Hypothesis>();
-            hypothesis_->last_kf = kf;
-            hypothesis_->T_cw_hat = v->T_cw_hat;
-            hypothesis_->loop_kf = v->loop_kf;
-            hypothesis_->window = v->window;
-            hypothesis_->matches = v->matches;
-            hypothesis_->coincidences = v->coincidences;
-          }
-        }
-      }
-    }
-    const double detect_ms = MsSince(t0);
-    {
-      std::lock_guard<std::mutex> s(state_mutex_);
-      ++stats_.keyframes_queried;
-      stats_.candidates_verified += verified;
-      stats_.candidates_rejected += rejected;
-      stats_.detect_ms_total += detect_ms;
-    }
-    if (!accepted) return false;
+    const Detection d = DetectLocked(kf);
+    if (!d.accepted) return false;
+    CloseLocked(kf, d, &events, &new_job);
+  }
+  Launch(new_job, events);
+  return true;
+}
 
-    // A running global BA is outdated by the correction: its result is dropped, whenever it ends.
-    if (active_job_) {
-      active_job_->abort.store(true);
-      active_job_.reset();
-      std::lock_guard<std::mutex> s(state_mutex_);
-      ++stats_.global_ba_aborted;
-    }
-    const auto t1 = Clock::now();
-    LoopEvent event;
-    LoopRecord record;
-    Correct(kf, *accepted, &event, &record);
-    record.detect_ms = detect_ms;
-    record.correct_ms = MsSince(t1);
-    hypothesis_.reset();
-    last_loop_kf_ = kf->id();
-    {
-      std::lock_guard<std::mutex> s(state_mutex_);
-      event.loop_index = records_.size();
-      records_.push_back(record);
-      ++stats_.loops;
-    }
-    events.push_back(event);
-    if (options_.global_ba) {
-      new_job = std::make_shared<GlobalBAJob>();
-      new_job->loop_index = event.loop_index;
-      new_job->frame_index = kf->frame_index();
-      new_job->event = event;
-      active_job_ = new_job;
-      auto snapshot = std::make_shared<MapSnapshot>(SnapshotMap(map_));
-      new_job->thread = std::thread([this, job = new_job.get(), snapshot] {
-        const auto t = Clock::now();
-        job->result = GlobalBundleAdjustment(*snapshot, options_.global_ba_iterations, &job->abort);
-        job->solve_ms = MsSince(t);
-        std::vector<LoopEvent> merged;
-        if (!options_.deterministic) {
-          const std::unique_lock<std::mutex> map_lock = LockMapWithMappingIdle();
-          MergeLocked(*job, &merged);
+// The early path: detection now, on the map as local mapping's edits left it (its BA solving on a
+// copy), the correction once local mapping has written the BA back and handed the keyframe over.
+void LoopClosing::ProcessEarly(const std::shared_ptr<KeyFrame>& kf) {
+  Detection d;
+  {
+    const std::unique_lock<std::mutex> lock = LockMapWithMappingIdle();
+    d = DetectLocked(kf);
+  }
+  {
+    std::unique_lock<std::mutex> lock(queue_mutex_);
+    early_detected_ = true;
+    detected_cv_.notify_all();
+    queue_cv_.wait(lock, [this] { return early_released_ || stop_; });
+    const bool released = early_released_;
+    early_kf_.reset();
+    early_detected_ = early_released_ = false;
+    if (!released) return;  // shut down before the hand-over: nothing is corrected
+  }
+  if (!d.accepted) return;
+  std::vector<LoopEvent> events;
+  std::shared_ptr<GlobalBAJob> new_job;
+  {
+    const std::unique_lock<std::mutex> lock = LockMapWithMappingIdle();
+    if (kf->bad()) return;
+    CloseLocked(kf, d, &events, &new_job);
+  }
+  Launch(new_job, events);
+}
+
+LoopClosing::Detection LoopClosing::DetectLocked(const std::shared_ptr<KeyFrame>& kf) {
+  const auto t0 = Clock::now();
+  Detection d;
+  if (!kf || kf->bad() || !kf->features().has_bow) return d;
+  size_t verified = 0, rejected = 0;
+  bool hypothesis_alive = false;
+  if (static_cast<int>(map_.NumKeyFrames()) >= options_.min_map_keyframes) {
+    if (hypothesis_) {
+      if (RefineHypothesis(kf, hypothesis_.get())) {
+        hypothesis_alive = true;
+        if (hypothesis_->coincidences >= options_.min_coincidences) {
+          Verified v;
+          v.loop_kf = hypothesis_->loop_kf;
+          v.window = hypothesis_->window;
+          v.T_cw_hat = hypothesis_->T_cw_hat;
+          v.matches = hypothesis_->matches;
+          for (const auto& mp : v.matches) v.num_matches += mp ? 1 : 0;
+          v.coincidences = hypothesis_->coincidences;
+          d.accepted = std::move(v);
         }
-        job->done.store(true);
-        Publish(merged);
-      });
-      std::lock_guard<std::mutex> s(state_mutex_);
-      ++stats_.global_ba_runs;
+      } else if (++hypothesis_->failures >= 2) {
+        hypothesis_.reset();
+      }
+    }
+    if (!d.accepted && !hypothesis_alive) d.accepted = VerifyCandidates(kf, &verified, &rejected);
+  }
+  d.detect_ms = MsSince(t0);
+  std::lock_guard<std::mutex> s(state_mutex_);
+  ++stats_.keyframes_queried;
+  stats_.candidates_verified += verified;
+  stats_.candidates_rejected += rejected;
+  stats_.detect_ms_total += d.detect_ms;
+  return d;
+}
+
+// The best BoW groups in turn: the first verified by enough keyframes is accepted; the best of
+// the others waits for the following keyframes as the hypothesis.
+std::optional<LoopClosing::Verified> LoopClosing::VerifyCandidates(
+    const std::shared_ptr<KeyFrame>& kf, size_t* verified, size_t* rejected) {
+  for (const auto& cand : DetectCandidates(kf)) {
+    ++*verified;
+    std::optional<Verified> v = VerifyCandidate(kf, cand);
+    if (!v) {
+      ++*rejected;
+      continue;
+    }
+    if (v->coincidences >= options_.min_coincidences) return v;
+    if (!hypothesis_ || v->coincidences > hypothesis_->coincidences) {
+      hypothesis_ = std::make_unique<Hypothesis>();
+      hypothesis_->last_kf = kf;
+      hypothesis_->T_cw_hat = v->T_cw_hat;
+      hypothesis_->loop_kf = v->loop_kf;
+      hypothesis_->window = v->window;
+      hypothesis_->matches = v->matches;
+      hypothesis_->coincidences = v->coincidences;
     }
   }
+  return std::nullopt;
+}
+
+void LoopClosing::CloseLocked(const std::shared_ptr<KeyFrame>& kf, const Detection& d,
+                              std::vector<LoopEvent>* events,
+                              std::shared_ptr<GlobalBAJob>* new_job) {
+  // A running global BA is outdated by the correction: its result is dropped, whenever it ends.
+  if (active_job_) {
+    active_job_->abort.store(true);
+    active_job_.reset();
+    std::lock_guard<std::mutex> s(state_mutex_);
+    ++stats_.global_ba_aborted;
+  }
+  const auto t1 = Clock::now();
+  LoopEvent event;
+  LoopRecord record;
+  Correct(kf, *d.accepted, &event, &record);
+  record.detect_ms = d.detect_ms;
+  record.correct_ms = MsSince(t1);
+  hypothesis_.reset();
+  last_loop_kf_ = kf->id();
+  {
+    std::lock_guard<std::mutex> s(state_mutex_);
+    event.loop_index = records_.size();
+    records_.push_back(record);
+    ++stats_.loops;
+  }
+  events->push_back(event);
+  if (options_.global_ba) StartGlobalBALocked(kf, event, new_job);
+}
+
+void LoopClosing::StartGlobalBALocked(const std::shared_ptr<KeyFrame>& kf, const LoopEvent& event,
+                                      std::shared_ptr<GlobalBAJob>* new_job) {
+  auto job = std::make_shared<GlobalBAJob>();
+  job->loop_index = event.loop_index;
+  job->frame_index = kf->frame_index();
+  job->event = event;
+  active_job_ = job;
+  auto snapshot = std::make_shared<MapSnapshot>(SnapshotMap(map_));
+  job->thread = std::thread([this, job = job.get(), snapshot] {
+    const auto t = Clock::now();
+    job->result = GlobalBundleAdjustment(*snapshot, options_.global_ba_iterations, &job->abort);
+    job->solve_ms = MsSince(t);
+    std::vector<LoopEvent> merged;
+    if (!options_.deterministic) {
+      const std::unique_lock<std::mutex> map_lock = LockMapWithMappingIdle();
+      MergeLocked(*job, &merged);
+    }
+    job->done.store(true);
+    Publish(merged);
+  });
+  *new_job = job;
+  std::lock_guard<std::mutex> s(state_mutex_);
+  ++stats_.global_ba_runs;
+}
+
+// Outside the map lock: keeps the new global-BA job (joining the ended ones) and publishes.
+void LoopClosing::Launch(const std::shared_ptr<GlobalBAJob>& new_job,
+                         const std::vector<LoopEvent>& events) {
   if (new_job) {
     std::lock_guard<std::mutex> lock(gba_mutex_);
-    // Join the jobs that have ended (aborted or merged) and keep the new one.
     std::vector<std::shared_ptr<GlobalBAJob>> keep;
     for (auto& job : jobs_) {
       if (job->done.load() || job->abort.load()) {
@@ -613,7 +696,6 @@ bool LoopClosing::ProcessKeyFrame(const std::shared_ptr<KeyFrame>& kf) {
     jobs_ = std::move(keep);
   }
   Publish(events);
-  return true;
 }
 
 void LoopClosing::Correct(const std::shared_ptr<KeyFrame>& kf, const Verified& v, LoopEvent* event,

@@ -110,8 +110,16 @@ class LoopClosing {
   LoopClosing(const LoopClosing&) = delete;
   LoopClosing& operator=(const LoopClosing&) = delete;
 
-  // Queues a keyframe local mapping has finished (called from the local-mapping thread).
+  // Queues a keyframe local mapping has finished (called from the local-mapping thread). For the
+  // keyframe of BeginKeyFrame it lets that keyframe's correction go ahead instead.
   void InsertKeyFrame(const std::shared_ptr<KeyFrame>& kf);
+  // Detection beside local mapping's BA solve (LocalMapping::DetectionHooks): queues the keyframe
+  // for detection on the map as it is now; WaitForDetection() blocks until that is done, and the
+  // correction of a loop it accepts waits for the keyframe's InsertKeyFrame, after local mapping
+  // has written its BA back. One such keyframe at a time; the caller writes nothing to the map
+  // between BeginKeyFrame and WaitForDetection.
+  void BeginKeyFrame(const std::shared_ptr<KeyFrame>& kf);
+  void WaitForDetection();
   // Blocks until every queued keyframe is detected (and corrected). A global BA may still run.
   void WaitUntilIdle();
   // Detection (and correction when a loop is accepted) of one keyframe in the caller's thread,
@@ -141,9 +149,19 @@ class LoopClosing {
   struct Hypothesis;
   struct Verified;
   struct GlobalBAJob;
+  struct Detection;
 
   void Run();
+  void ProcessEarly(const std::shared_ptr<KeyFrame>& kf);
   // Under the map lock.
+  Detection DetectLocked(const std::shared_ptr<KeyFrame>& kf);
+  std::optional<Verified> VerifyCandidates(const std::shared_ptr<KeyFrame>& kf, size_t* verified,
+                                           size_t* rejected);
+  void CloseLocked(const std::shared_ptr<KeyFrame>& kf, const Detection& d,
+                   std::vector<LoopEvent>* events, std::shared_ptr<GlobalBAJob>* new_job);
+  void StartGlobalBALocked(const std::shared_ptr<KeyFrame>& kf, const LoopEvent& event,
+                           std::shared_ptr<GlobalBAJob>* new_job);
+  void Launch(const std::shared_ptr<GlobalBAJob>& new_job, const std::vector<LoopEvent>& events);
   std::vector<std::shared_ptr<KeyFrame>> DetectCandidates(const std::shared_ptr<KeyFrame>& kf);
   std::optional<Verified> VerifyCandidate(const std::shared_ptr<KeyFrame>& kf,
                                           const std::shared_ptr<KeyFrame>& candidate);
@@ -152,7 +170,6 @@ class LoopClosing {
                            const std::shared_ptr<KeyFrame>& loop_kf, const geometry::SE3& T_cw_hat);
   void Correct(const std::shared_ptr<KeyFrame>& kf, const Verified& v, LoopEvent* event,
                LoopRecord* record);
-  void StartGlobalBA(const std::shared_ptr<KeyFrame>& kf, size_t loop_index);
   void MergeLocked(GlobalBAJob& job, std::vector<LoopEvent>* events);  // under the map lock
   void Publish(const std::vector<LoopEvent>& events);
   // The map lock, taken while local mapping is idle (free-running mode with SetLocalMapping).
@@ -164,9 +181,11 @@ class LoopClosing {
   LocalMapping* mapping_ = nullptr;
 
   mutable std::mutex queue_mutex_;
-  std::condition_variable queue_cv_, idle_cv_;
-  std::deque<std::shared_ptr<KeyFrame>> queue_;
+  std::condition_variable queue_cv_, idle_cv_, detected_cv_;
+  std::deque<std::pair<std::shared_ptr<KeyFrame>, bool>> queue_;  // (keyframe, early)
   bool busy_ = false, stop_ = false, finished_ = false;
+  std::shared_ptr<KeyFrame> early_kf_;  // BeginKeyFrame's, until its correction may go ahead
+  bool early_detected_ = false, early_released_ = false;
 
   // Touched by the loop thread (or ProcessKeyFrame's caller) only.
   std::unique_ptr<Hypothesis> hypothesis_;

@@ -2,9 +2,11 @@
 
 #include <gtest/gtest.h>
 
+#include <chrono>
 #include <cmath>
 #include <map>
 #include <memory>
+#include <thread>
 #include <vector>
 
 #include "sparse/global_ba.h"
@@ -212,6 +214,39 @@ TEST(LoopClosing, ClosesTheLoopAndTheEventCarriesTheBeforeAndAfterPoses) {
   EXPECT_NEAR(loops[0].correction_m,
               (e.T_world_kf_after.Translation() - e.T_world_kf_before.Translation()).norm(), 1e-9);
   EXPECT_GE(loops[0].matches, TestOptions().min_final_matches);
+}
+
+// The schedule of detection beside local mapping's BA: each keyframe detected on BeginKeyFrame,
+// corrected only after its InsertKeyFrame. It closes the same loop as ProcessKeyFrame, with the
+// same poses, and writes nothing before the hand-over.
+TEST(LoopClosing, DetectionAheadOfTheHandOverClosesTheSameLoopAfterIt) {
+  LoopWorld reference(kLap + 6), world(kLap + 6);
+  LoopClosing reference_closer(TestOptions(), reference.map, reference.database);
+  int reference_closed = -1;
+  for (int k = 12; k < kLap + 6 && reference_closed < 0; ++k) {
+    if (reference_closer.ProcessKeyFrame(reference.kfs[k])) reference_closed = k;
+  }
+  ASSERT_GE(reference_closed, 0);
+
+  LoopClosing closer(TestOptions(), world.map, world.database);
+  int closed_at = -1;
+  for (int k = 12; k <= reference_closed; ++k) {
+    const MapState before(world.map);
+    closer.BeginKeyFrame(world.kfs[k]);
+    closer.WaitForDetection();
+    // What a local BA would still be solving for: the correction has not started.
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    EXPECT_TRUE(MapState(world.map) == before) << "keyframe " << k << " changed the map early";
+    closer.InsertKeyFrame(world.kfs[k]);
+    closer.WaitUntilIdle();
+    if (closer.Stats().loops > 0 && closed_at < 0) closed_at = k;
+  }
+  EXPECT_EQ(closed_at, reference_closed);
+  ASSERT_EQ(closer.Loops().size(), 1u);
+  for (size_t i = 0; i < world.kfs.size(); ++i) {
+    EXPECT_LT((world.kfs[i]->CameraCenter() - reference.kfs[i]->CameraCenter()).norm(), 1e-12)
+        << "keyframe " << i;
+  }
 }
 
 TEST(LoopClosing, ACorrectionBeyondPlausibleDriftIsRejectedWithoutTouchingTheMap) {

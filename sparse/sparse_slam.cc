@@ -53,6 +53,13 @@ SparseSlam::SparseSlam(const geometry::PinholeCamera& camera, double baseline,
   loop_closing_->SetLocalMapping(local_mapping_.get());
   local_mapping_->SetKeyFrameObserver(
       [this](const std::shared_ptr<KeyFrame>& kf) { loop_closing_->InsertKeyFrame(kf); });
+  // Tracking waits for the whole back end here, so nothing writes the map while the BA solves:
+  // the loop closer detects on it meanwhile, on the second core.
+  if (options_.deterministic && !options_.mapping.staged && options_.loop_detection_beside_ba) {
+    local_mapping_->SetDetectionHooks(
+        {[this](const std::shared_ptr<KeyFrame>& kf) { loop_closing_->BeginKeyFrame(kf); },
+         [this] { loop_closing_->WaitForDetection(); }});
+  }
   tracking_ = std::make_unique<Tracking>(options_.tracking, vocabulary_, *map_, *database_,
                                          *local_mapping_);
 }

@@ -40,6 +40,10 @@ struct SparseSlamOptions {
   // 0.0347 m at 1, 0.036-0.039 m at 2-10), while a lag of 10 hides a BA behind the frames that
   // follow (rendered pan: slowest frame 4x the median instead of 20x); docs/BENCHMARKS.md.
   size_t ba_lag_frames = 1;
+  // Deterministic mode at lag 1: the loop closer detects on a keyframe while its local BA solves
+  // (nothing writes the map then), and corrects after the BA is written back. Detection then
+  // reads the keyframe's pose before its BA. false detects after the write-back.
+  bool loop_detection_beside_ba = true;
   double th_depth = 40.0;  // ORB-SLAM ThDepth: close points have depth < ThDepth * b
   // For cameras without a baseline (RGB-D): the virtual bf = b * fx in pixel-metres, 40 as in
   // ORB-SLAM's TUM configs (b = 0.0773 m at TUM's fx).
