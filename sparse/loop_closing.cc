@@ -684,6 +684,7 @@ void LoopClosing::Launch(const std::shared_ptr<GlobalBAJob>& new_job,
                          const std::vector<LoopEvent>& events) {
   if (new_job) {
     std::lock_guard<std::mutex> lock(gba_mutex_);
+    // Join the jobs that have ended (aborted or merged) and keep the new one.
     std::vector<std::shared_ptr<GlobalBAJob>> keep;
     for (auto& job : jobs_) {
       if (job->done.load() || job->abort.load()) {
