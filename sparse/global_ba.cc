@@ -79,6 +79,13 @@ GlobalBAResult GlobalBundleAdjustment(const MapSnapshot& s, int iterations,
     m.v = o.v;
     m.u_right = o.u_right;
     m.inv_sigma = o.inv_sigma;
+    // A point behind the camera has no residual the solver can evaluate (reprojection.h).
+    Eigen::Vector3d r;
+    if (!ReprojectionResidual(s.T_cam_world[o.kf_slot], s.positions[o.point_slot], m, K, &r,
+                              nullptr, nullptr)) {
+      ++result.behind;
+      continue;
+    }
     if (m.Stereo()) {
       costs.push_back(std::make_unique<ReprojectionCost<3>>(m, K));
     } else {
@@ -89,7 +96,7 @@ GlobalBAResult GlobalBundleAdjustment(const MapSnapshot& s, int iterations,
   }
   if (!costs.empty()) {
     ceres::Solver::Options options = BundleAdjustmentSolverOptions(iterations);
-    options.linear_solver_ordering = PointsFirstOrdering(positions, poses);
+    options.linear_solver_ordering = PointsFirstOrdering(problem, positions, poses);
     AbortCallback callback(abort);
     options.callbacks.push_back(&callback);
     ceres::Solver::Summary summary;

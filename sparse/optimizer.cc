@@ -48,8 +48,12 @@ int OptimizePose(Frame& frame) {
   for (size_t i = 0; i < frame.N(); ++i) {
     const auto& mp = frame.map_points[i];
     if (!mp) continue;
-    frame.outlier[i] = false;
     Edge e{i, MeasurementOf(f, i), mp->position(), nullptr};
+    // Behind the camera at the initial pose: an outlier, and a residual the solver cannot evaluate.
+    bool in_front = false;
+    Chi2(*frame.T_cam_world, e.p, e.m, K, &in_front);
+    frame.outlier[i] = !in_front;
+    if (!in_front) continue;
     if (e.m.Stereo()) {
       e.cost = std::make_unique<PoseOnlyReprojectionCost<3>>(e.m, K, e.p);
     } else {
@@ -117,6 +121,7 @@ struct LocalBAJob::Data {
     int idx;
     Measurement m;
     size_t pose_slot, point_slot;
+    bool in_front;  // at the start; one behind is left out of the solve and erased by Apply
   };
   LocalBAOptions options;
   std::shared_ptr<KeyFrame> kf;
@@ -213,7 +218,11 @@ std::unique_ptr<LocalBAJob> LocalBAJob::Build(const std::shared_ptr<KeyFrame>& k
       auto it = kf_slot.find(id);
       if (it == kf_slot.end()) continue;
       const auto& k = d->kfs[it->second];
-      d->obs.push_back({k, d->points[pi], idx, MeasurementOf(k->features(), idx), it->second, pi});
+      const Measurement m = MeasurementOf(k->features(), idx);
+      bool in_front = false;
+      Chi2(k->T_cam_world(), d->points[pi]->position(), m, d->K, &in_front);
+      d->obs.push_back({k, d->points[pi], idx, m, it->second, pi, in_front});
+      st.behind += in_front ? 0 : 1;
     }
   }
   st.observations = static_cast<int>(d->obs.size());
@@ -234,6 +243,7 @@ void LocalBAJob::Solve(const std::atomic<bool>* abort) {
     if (d.fixed[s]) problem.SetParameterBlockConstant(d.poses[s].data());
   }
   for (const auto& o : d.obs) {
+    if (!o.in_front) continue;
     if (o.m.Stereo()) {
       costs.push_back(std::make_unique<ReprojectionCost<3>>(o.m, d.K));
     } else {
@@ -242,8 +252,9 @@ void LocalBAJob::Solve(const std::atomic<bool>* abort) {
     problem.AddResidualBlock(costs.back().get(), o.m.Stereo() ? &huber_stereo : &huber_mono,
                              d.poses[o.pose_slot].data(), d.positions[o.point_slot].data());
   }
+  if (costs.empty()) return;  // every observation behind its keyframe: Apply erases them
   ceres::Solver::Options options = BundleAdjustmentSolverOptions(d.options.iterations);
-  options.linear_solver_ordering = PointsFirstOrdering(d.positions, d.poses);
+  options.linear_solver_ordering = PointsFirstOrdering(problem, d.positions, d.poses);
   // The reduced camera system of a bounded window (at most max_keyframes poses) is small and
   // dense: a dense Cholesky beats the sparse one's set-up (14 % of a local BA, measured).
   options.linear_solver_type = ceres::DENSE_SCHUR;

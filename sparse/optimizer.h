@@ -23,6 +23,7 @@ struct LocalBAStats {
   int keyframes = 0, fixed_keyframes = 0, points = 0, observations = 0;
   int fixed_dropped = 0;  // observers left out by max_fixed_keyframes
   int outliers_erased = 0;
+  int behind = 0;  // observations of a point behind its keyframe, left out of the solve
   int iterations = 0;
   bool ran = false;
   bool aborted = false;

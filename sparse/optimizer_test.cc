@@ -91,6 +91,14 @@ TEST(Reprojection, CeresCostsMatchTheResidualAndManifold) {
     EXPECT_EQ(Jpose[i * 7 + 6], 0.0);
     for (int k = 0; k < 3; ++k) EXPECT_NEAR(Jpoint[i * 3 + k], Jx(i, k), 1e-12);
   }
+  // Behind the camera the costs fail, so that the solver rejects a step that puts a point there.
+  const Eigen::Vector3d behind = T.Inverse() * Eigen::Vector3d(0.4, -0.3, -3.0);
+  double point_behind[3] = {behind.x(), behind.y(), behind.z()};
+  const double* params_behind[2] = {x.data(), point_behind};
+  EXPECT_FALSE(cost.Evaluate(params_behind, res, jac));
+  EXPECT_FALSE(cost.Evaluate(params_behind, res, nullptr));
+  PoseOnlyReprojectionCost<3> pose_only(m, kK, behind);
+  EXPECT_FALSE(pose_only.Evaluate(params, res, nullptr));
   // Plus and Minus are inverse to each other.
   SE3LeftManifold manifold;
   const double delta[6] = {0.01, -0.02, 0.03, 0.002, -0.001, 0.004};
@@ -118,12 +126,17 @@ TEST(OptimizePose, RecoversPoseAndFlagsOutliers) {
         p += Eigen::Vector3d(0.5, -0.4, 0.3);  // a wrong match
         corrupted[i] = true;
       }
+      if (i == 5) {  // a wrong match behind the camera: an outlier that must not steer the solve
+        p = truth.Inverse() * Eigen::Vector3d(0.2, 0.1, -4.0);
+        corrupted[i] = true;
+      }
       f.map_points[i] = std::make_shared<MapPoint>(i, p, 0);
     }
     f.T_cam_world =
         geometry::SE3::Exp((geometry::Vec6() << 0.05, -0.03, 0.04, 0.02, -0.01, 0.015).finished()) *
         truth;
     const int inliers = OptimizePose(f);
+    EXPECT_TRUE(f.outlier[5]);
     const geometry::SE3 err = *f.T_cam_world * truth.Inverse();
     EXPECT_LT(err.Translation().norm(), 0.01) << "depth " << with_depth;
     EXPECT_LT(err.Rotation().AngleRad(), 0.002) << "depth " << with_depth;
@@ -149,72 +162,108 @@ TEST(OptimizePose, TooFewMatchesLeavesPoseAlone) {
   EXPECT_EQ(OptimizePose(f), 0);  // no matches
 }
 
-// Local BA over a chain of keyframes with noisy poses and points recovers them.
-TEST(LocalBundleAdjustment, RecoversPosesAndPointsFromNoisyObservations) {
-  const auto calib = testing::TestCalibration();
-  const auto scene = testing::RandomScene(500, 17);
+// Five keyframes along a line with noisy poses (all but the first) and noisy points; depth on every
+// other keyframe, so both residual kinds take part.
+struct NoisyChain {
+  testing::Scene scene = testing::RandomScene(500, 17);
   Map map;
   std::vector<std::shared_ptr<KeyFrame>> kfs;
   std::vector<geometry::SE3> truth;
   std::map<int, std::shared_ptr<MapPoint>> points;
-  std::mt19937 rng(9);
-  std::normal_distribution<double> n01(0.0, 1.0);
-  for (int k = 0; k < 5; ++k) {
-    const geometry::SE3 T_cw(geometry::SO3::Exp(Eigen::Vector3d(0, 0.02 * k, 0)),
-                             Eigen::Vector3d(-0.4 * k, 0.01 * k, 0));
-    truth.push_back(T_cw);
-    std::vector<int> point_of;
-    // Depth on every other keyframe: both residual kinds take part.
-    Frame frame(testing::ObserveScene(scene, T_cw, calib, 0.3, k % 2 == 0, 100 + k, &point_of), k,
-                0.1 * k);
-    geometry::Vec6 noise;
-    for (int d = 0; d < 6; ++d) noise(d) = (d < 3 ? 0.02 : 0.005) * n01(rng);
-    frame.T_cam_world = k == 0 ? T_cw : geometry::SE3::Exp(noise) * T_cw;
-    auto kf = std::make_shared<KeyFrame>(map.NewKeyFrameId(), frame);
-    map.AddKeyFrame(kf);
-    for (size_t i = 0; i < point_of.size(); ++i) {
-      auto& mp = points[point_of[i]];
-      if (!mp) {
-        const Eigen::Vector3d noisy =
-            scene.points[point_of[i]] + 0.03 * Eigen::Vector3d(n01(rng), n01(rng), n01(rng));
-        mp = std::make_shared<MapPoint>(map.NewMapPointId(), noisy, kf->id());
-        map.AddMapPoint(mp);
-      }
-      map.AddObservation(mp, kf, static_cast<int>(i));
-    }
-    kfs.push_back(kf);
-  }
-  for (auto& [i, mp] : points) map.UpdateNormalAndDepth(*mp);
-  for (const auto& kf : kfs) map.UpdateConnections(kf);
 
-  auto pose_error = [&] {
+  NoisyChain() {
+    const auto calib = testing::TestCalibration();
+    std::mt19937 rng(9);
+    std::normal_distribution<double> n01(0.0, 1.0);
+    for (int k = 0; k < 5; ++k) {
+      const geometry::SE3 T_cw(geometry::SO3::Exp(Eigen::Vector3d(0, 0.02 * k, 0)),
+                               Eigen::Vector3d(-0.4 * k, 0.01 * k, 0));
+      truth.push_back(T_cw);
+      std::vector<int> point_of;
+      Frame frame(testing::ObserveScene(scene, T_cw, calib, 0.3, k % 2 == 0, 100 + k, &point_of), k,
+                  0.1 * k);
+      geometry::Vec6 noise;
+      for (int d = 0; d < 6; ++d) noise(d) = (d < 3 ? 0.02 : 0.005) * n01(rng);
+      frame.T_cam_world = k == 0 ? T_cw : geometry::SE3::Exp(noise) * T_cw;
+      auto kf = std::make_shared<KeyFrame>(map.NewKeyFrameId(), frame);
+      map.AddKeyFrame(kf);
+      for (size_t i = 0; i < point_of.size(); ++i) {
+        auto& mp = points[point_of[i]];
+        if (!mp) {
+          const Eigen::Vector3d noisy =
+              scene.points[point_of[i]] + 0.03 * Eigen::Vector3d(n01(rng), n01(rng), n01(rng));
+          mp = std::make_shared<MapPoint>(map.NewMapPointId(), noisy, kf->id());
+          map.AddMapPoint(mp);
+        }
+        map.AddObservation(mp, kf, static_cast<int>(i));
+      }
+      kfs.push_back(kf);
+    }
+    for (auto& [i, mp] : points) map.UpdateNormalAndDepth(*mp);
+    for (const auto& kf : kfs) map.UpdateConnections(kf);
+  }
+  double PoseError() const {
     double e = 0;
     for (size_t k = 1; k < kfs.size(); ++k) {
       e += (kfs[k]->T_cam_world() * truth[k].Inverse()).Translation().norm();
     }
     return e / static_cast<double>(kfs.size() - 1);
-  };
+  }
   // Median over the points seen by two or more keyframes (one view leaves a mono point free).
-  auto point_error = [&] {
+  double PointError() const {
     std::vector<double> e;
-    for (auto& [i, mp] : points) {
+    for (const auto& [i, mp] : points) {
       if (mp->bad() || mp->observations().size() < 2) continue;
       e.push_back((mp->position() - scene.points[i]).norm());
     }
     std::nth_element(e.begin(), e.begin() + e.size() / 2, e.end());
     return e[e.size() / 2];
-  };
-  const double pose_before = pose_error(), point_before = point_error();
+  }
+};
+
+// Local BA over a chain of keyframes with noisy poses and points recovers them.
+TEST(LocalBundleAdjustment, RecoversPosesAndPointsFromNoisyObservations) {
+  NoisyChain w;
+  const double pose_before = w.PoseError(), point_before = w.PointError();
   LocalBAOptions options;
   options.iterations = 20;
-  const LocalBAStats stats = LocalBundleAdjustment(kfs.back(), map, nullptr, options);
+  const LocalBAStats stats = LocalBundleAdjustment(w.kfs.back(), w.map, nullptr, options);
   EXPECT_TRUE(stats.ran);
+  EXPECT_EQ(stats.behind, 0);
   EXPECT_GE(stats.fixed_keyframes, 1);  // the map's first keyframe
-  EXPECT_LT(pose_error(), 0.2 * pose_before);
-  EXPECT_LT(pose_error(), 0.005);
-  EXPECT_LT(point_error(), 0.3 * point_before)
+  EXPECT_LT(w.PoseError(), 0.2 * pose_before);
+  EXPECT_LT(w.PoseError(), 0.005);
+  EXPECT_LT(w.PointError(), 0.3 * point_before)
       << "before " << point_before << " erased " << stats.outliers_erased;
-  EXPECT_EQ(kfs[0]->T_cam_world().Translation().norm(), 0.0);  // fixed
+  EXPECT_EQ(w.kfs[0]->T_cam_world().Translation().norm(), 0.0);  // fixed
+}
+
+// A point that a wrong fusion left behind one of its observers (seen on the rendered loop after a
+// loop correction: 30 m behind the keyframe) must not steer the solve: its clamped reprojection
+// (~1e11 px) outweighed every other residual and moved that keyframe 7 m. The observation is left
+// out of the solve and erased; the rest is solved as without it.
+TEST(LocalBundleAdjustment, APointBehindItsKeyFrameIsErasedAndDoesNotSteerTheSolve) {
+  NoisyChain w;
+  const auto& kf = w.kfs[3];
+  std::shared_ptr<MapPoint> moved;
+  for (const auto& [i, mp] : w.points) {
+    if (mp->observations().size() >= 3 && mp->observations().count(kf->id()) != 0) {
+      moved = mp;
+      break;
+    }
+  }
+  ASSERT_TRUE(moved);
+  Eigen::Vector3d p_cam = kf->T_cam_world() * moved->position();
+  p_cam.z() = -5.0;
+  moved->set_position(kf->T_world_cam() * p_cam);
+  LocalBAOptions options;
+  options.iterations = 20;
+  const LocalBAStats stats = LocalBundleAdjustment(w.kfs.back(), w.map, nullptr, options);
+  EXPECT_TRUE(stats.ran);
+  EXPECT_GE(stats.behind, 1);
+  EXPECT_EQ(moved->observations().count(kf->id()), 0u);  // erased
+  EXPECT_GT(stats.iterations, 1);
+  EXPECT_LT(w.PoseError(), 0.005);
 }
 
 TEST(LocalBundleAdjustment, AbortFlagStopsEarly) {

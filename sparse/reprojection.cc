@@ -108,7 +108,11 @@ bool ReprojectionCost<kRows>::Evaluate(double const* const* parameters, double* 
   Eigen::Matrix<double, 3, 6> Jp;
   Eigen::Matrix3d Jx;
   const bool want = jacobians != nullptr;
-  ReprojectionResidual(T, p, m_, K_, &r, want ? &Jp : nullptr, want ? &Jx : nullptr);
+  // A point behind the camera has no projection: a failed evaluation makes the solver reject the
+  // step that put it there (a clamped residual of ~1e11 px would outweigh everything else).
+  if (!ReprojectionResidual(T, p, m_, K_, &r, want ? &Jp : nullptr, want ? &Jx : nullptr)) {
+    return false;
+  }
   for (int i = 0; i < kRows; ++i) residuals[i] = r(i);
   if (want && jacobians[0] != nullptr) {
     Eigen::Map<Eigen::Matrix<double, kRows, 7, Eigen::RowMajor>> J(jacobians[0]);
@@ -129,7 +133,7 @@ bool PoseOnlyReprojectionCost<kRows>::Evaluate(double const* const* parameters, 
   Eigen::Vector3d r;
   Eigen::Matrix<double, 3, 6> Jp;
   const bool want = jacobians != nullptr && jacobians[0] != nullptr;
-  ReprojectionResidual(T, p_, m_, K_, &r, want ? &Jp : nullptr, nullptr);
+  if (!ReprojectionResidual(T, p_, m_, K_, &r, want ? &Jp : nullptr, nullptr)) return false;
   for (int i = 0; i < kRows; ++i) residuals[i] = r(i);
   if (want) {
     Eigen::Map<Eigen::Matrix<double, kRows, 7, Eigen::RowMajor>> J(jacobians[0]);

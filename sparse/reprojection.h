@@ -54,7 +54,9 @@ class SE3LeftManifold : public ceres::Manifold {
   bool MinusJacobian(const double* x, double* jacobian) const override;
 };
 
-// Residual blocks of local BA: (pose, point).
+// Residual blocks of local BA: (pose, point). Evaluate fails for a point behind the camera, so a
+// problem may only hold blocks whose point is in front at the start (the solver then rejects any
+// step that would move one behind).
 template <int kRows>
 class ReprojectionCost : public ceres::SizedCostFunction<kRows, 7, 3> {
  public:
@@ -82,12 +84,19 @@ class PoseOnlyReprojectionCost : public ceres::SizedCostFunction<kRows, 7> {
   Eigen::Vector3d p_;
 };
 
-// Points eliminated first. Given, it spares Ceres its independent-set search on every solve.
+// Points eliminated first. Given, it spares Ceres its independent-set search on every solve. Only
+// the blocks in `problem`: a point whose every observation was left out is not (Ceres refuses an
+// ordering that names a block it does not have).
 template <class Points, class Poses>
-std::shared_ptr<ceres::ParameterBlockOrdering> PointsFirstOrdering(Points& points, Poses& poses) {
+std::shared_ptr<ceres::ParameterBlockOrdering> PointsFirstOrdering(const ceres::Problem& problem,
+                                                                   Points& points, Poses& poses) {
   auto ordering = std::make_shared<ceres::ParameterBlockOrdering>();
-  for (auto& x : points) ordering->AddElementToGroup(x.data(), 0);
-  for (auto& x : poses) ordering->AddElementToGroup(x.data(), 1);
+  for (auto& x : points) {
+    if (problem.HasParameterBlock(x.data())) ordering->AddElementToGroup(x.data(), 0);
+  }
+  for (auto& x : poses) {
+    if (problem.HasParameterBlock(x.data())) ordering->AddElementToGroup(x.data(), 1);
+  }
   return ordering;
 }
 
