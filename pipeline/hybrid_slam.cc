@@ -183,6 +183,12 @@ dense::DenseSlamOptions HybridDenseOptions() {
   return o;
 }
 
+sparse::SparseSlamOptions HybridSparseOptions() {
+  sparse::SparseSlamOptions o;
+  o.global_ba_merge_frames = 20;
+  return o;
+}
+
 void HybridSlamOptions::Check() const {
   sparse.Check();
   dense.Check();

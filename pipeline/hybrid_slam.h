@@ -38,6 +38,11 @@ dense::DeformationGraphOptions LoopDeformationOptions();
 // The dense options of the hybrid system: DenseSlamOptions with fuse_at_caller_pose and
 // refine_only_if_lower_cost on (HybridSlamOptions::Check() rejects either off).
 dense::DenseSlamOptions HybridDenseOptions();
+// The sparse tracker's defaults, but a loop's global BA merged 20 frames after the loop keyframe:
+// the dense map is fused at the poses until then, and a later merge left more of the second lap
+// fused at poses the global BA then moves (`gt` on the default loop: map accuracy 0.089 m at 20,
+// 0.129 m at 100; docs/BENCHMARKS.md, "Global BA").
+sparse::SparseSlamOptions HybridSparseOptions();
 
 // The paper's configurations on one system:
 //   kO      the dense map is fused at the sparse poses (no dense tracking);
@@ -58,7 +63,7 @@ enum class SettledRefinement { kDrop, kKeep };
 
 struct HybridSlamOptions {
   HybridMode mode = HybridMode::kHL;
-  sparse::SparseSlamOptions sparse;
+  sparse::SparseSlamOptions sparse = HybridSparseOptions();
   // A dense refinement that moves the sparse pose further than the tracker's jump limits
   // (dense.tracker.max_*_jump_*) counts as failed, and the frame is fused at the sparse pose.
   dense::DenseSlamOptions dense = HybridDenseOptions();

@@ -96,6 +96,10 @@ GlobalBAResult GlobalBundleAdjustment(const MapSnapshot& s, int iterations,
   }
   if (!costs.empty()) {
     ceres::Solver::Options options = BundleAdjustmentSolverOptions(iterations);
+    // After a loop the first full steps from Ceres' default radius (1e4) move some point with no
+    // parallax (near the direction of travel, no depth) behind a camera and are all rejected: 3-5
+    // of the iterations went that way. Starting more damped skips them.
+    options.initial_trust_region_radius = 1e2;
     options.linear_solver_ordering = PointsFirstOrdering(problem, positions, poses);
     AbortCallback callback(abort);
     options.callbacks.push_back(&callback);

@@ -43,8 +43,9 @@ struct GlobalBAResult {
   bool aborted = false;
 };
 
-// 10 Levenberg-Marquardt iterations (ORB-SLAM) with the Huber kernel of local BA; `abort` (may be
-// null) stops it early (the result is then marked aborted).
+// `iterations` Levenberg-Marquardt iterations (LoopClosingOptions::global_ba_iterations) with the
+// Huber kernel of local BA; `abort` (may be null) stops it early (the result is then marked
+// aborted).
 GlobalBAResult GlobalBundleAdjustment(const MapSnapshot& snapshot, int iterations,
                                       const std::atomic<bool>* abort);
 

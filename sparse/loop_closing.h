@@ -55,7 +55,10 @@ struct LoopClosingOptions {
   double max_drift_slack_m = 0.5;
   double max_drift_deg_per_m = 0.1;
   double max_drift_slack_deg = 5.0;
-  int global_ba_iterations = 10;
+  // ORB-SLAM runs 10; Ceres' Levenberg-Marquardt is not converged there after a loop (the cost
+  // still falls 0.4 % per iteration on the default loop): 30 gave t_rel 0.86 -> 0.64 % (mean of
+  // ten loop renders, file depth; docs/BENCHMARKS.md, "Global BA").
+  int global_ba_iterations = 30;
   bool global_ba = true;
   bool deterministic = true;  // global BA merged only by MergeGlobalBA()
   uint64_t seed = 1;          // RANSAC samples

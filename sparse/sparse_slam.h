@@ -29,7 +29,10 @@ struct SparseSlamOptions {
   LoopClosingOptions loops;  // loops.deterministic follows `deterministic` (false alone: error)
   // Deterministic mode: a loop's global BA is merged at the first frame this many frames after the
   // loop keyframe's (waiting for it there if needed), so the result does not depend on timing.
-  size_t global_ba_merge_frames = 20;
+  // 100: its 30 iterations (about 5 s on the default loop) then run on the core that local BA
+  // leaves idle, instead of stalling tracking at the merge (20 frames: 1.3 s slowest frame, 100:
+  // 0.23 s; the same accuracy over ten loop renders; docs/BENCHMARKS.md, "Global BA").
+  size_t global_ba_merge_frames = 100;
   // Deterministic mode: a keyframe's local BA is written back (with keyframe culling and the
   // hand-over to the loop closer) before the frame this many frames after the keyframe's is
   // tracked; the frames between are tracked against the map as local mapping edited it, while the
