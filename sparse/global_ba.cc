@@ -83,7 +83,6 @@ GlobalBAResult GlobalBundleAdjustment(const MapSnapshot& s, int iterations,
     Eigen::Vector3d r;
     if (!ReprojectionResidual(s.T_cam_world[o.kf_slot], s.positions[o.point_slot], m, K, &r,
                               nullptr, nullptr)) {
-      ++result.behind;
       continue;
     }
     if (m.Stereo()) {

@@ -39,7 +39,6 @@ struct GlobalBAResult {
   std::map<uint64_t, Eigen::Vector3d> positions;
   double initial_cost = 0, final_cost = 0;
   int iterations = 0;
-  int behind = 0;  // observations of a point behind its keyframe, left out
   bool aborted = false;
 };
 
