@@ -41,6 +41,17 @@ constexpr float kStableTrackingCoverageOther = 0.5f;
 constexpr float kMaxDepthNetwork = 40.0f;
 constexpr float kMaxDepthOther = 80.0f;
 
+// The tracker's early refusal (TrackerOptions::early_refusal_cov_factor) for relative noise.
+// Measured on the loop render (docs/BENCHMARKS.md, 2026-12-22): after the coarse levels the
+// full-resolution covariance over the final one was 0.57-1.60 (1st-99th percentile, 300 frames of
+// the town network) and 0.13-1.20 (`predicted`); at 2 the check refused 88 % of the network's
+// frames before the full-resolution steps, none that passed without it, and the 927-frame runs
+// of both wrote the same trajectory and map as without it. Exact and sensor depth keep it off:
+// their frames pass (0 of 300 refused on either), so it would only cost an evaluation, and on
+// exact depth one frame in 927 was 45x above its final covariance (the coarse levels had left
+// it with 55 % instead of 77 % inliers) and was refused wrongly.
+constexpr double kEarlyRefusalCovFactorNetwork = 2.0;
+
 TrackerOptions RefinerOptions(const DenseSlamOptions& o) {
   TrackerOptions t = o.tracker;
   t.require_lower_cost = t.require_lower_cost || o.refine_only_if_lower_cost;
@@ -76,6 +87,10 @@ float DefaultMaxDepth(const io::DepthNoiseModel& noise) {
   return noise.kind == io::DepthNoiseKind::kRelative ? kMaxDepthNetwork : kMaxDepthOther;
 }
 
+double DefaultEarlyRefusalCovFactor(const io::DepthNoiseModel& noise) {
+  return noise.kind == io::DepthNoiseKind::kRelative ? kEarlyRefusalCovFactorNetwork : 0.0;
+}
+
 std::string TrackingInitName(TrackingInit init) {
   switch (init) {
     case TrackingInit::kNone:
@@ -98,6 +113,7 @@ void ApplyDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* options
   options->tracker.noise = noise;
   options->map.c_stable = DefaultStableConfidence(noise);
   options->stable_tracking_coverage = DefaultStableTrackingCoverage(noise);
+  options->tracker.early_refusal_cov_factor = DefaultEarlyRefusalCovFactor(noise);
 }
 
 void ResolveDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* options) {
@@ -112,6 +128,9 @@ void ResolveDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* optio
   if (options->stable_tracking_coverage < 0.0f) {
     options->stable_tracking_coverage = DefaultStableTrackingCoverage(noise);
   }
+  if (options->tracker.early_refusal_cov_factor < 0.0) {
+    options->tracker.early_refusal_cov_factor = DefaultEarlyRefusalCovFactor(noise);
+  }
 }
 
 void MarkDepthNoiseFromSource(DenseSlamOptions* options) {
@@ -119,6 +138,7 @@ void MarkDepthNoiseFromSource(DenseSlamOptions* options) {
   options->map.c_stable = 0.0f;
   options->preprocess.max_depth = options->prediction_max_depth = 0.0f;
   options->stable_tracking_coverage = -1.0f;
+  options->tracker.early_refusal_cov_factor = -1.0;
 }
 
 void DenseSlamOptions::Check() const {

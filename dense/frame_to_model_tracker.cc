@@ -277,6 +277,9 @@ void TrackerOptions::Check() const {
   if (!(min_relative_information >= 0.0) || !(min_relative_information < 1.0)) {
     throw std::invalid_argument("TrackerOptions: min_relative_information must be in [0, 1)");
   }
+  if (!(early_refusal_cov_factor == 0.0 || early_refusal_cov_factor >= 1.0)) {
+    throw std::invalid_argument("TrackerOptions: early_refusal_cov_factor must be 0 or >= 1");
+  }
 }
 
 Vec6 RangeScaling(const Mat6& H) {
@@ -626,6 +629,26 @@ Mat6 Covariance(const Mat6& H_plain, const Basis& B, bool* ok) {
   return V * eig.eigenvalues().cwiseInverse().asDiagonal() * V.transpose();
 }
 
+// Before the full-resolution steps: true (and the result filled as a kPoorlyConstrained failure)
+// when the plain covariance at T is above early_refusal_cov_factor x max_cov_diag.
+bool RefusedEarly(const TrackerOptions& o, const Accum& plain, const Basis& B,
+                  TrackingResult* result) {
+  if (o.early_refusal_cov_factor <= 0.0) return false;
+  bool ok = false;
+  const Mat6 cov = Covariance(plain.Hessian(), B, &ok);
+  const double c =
+      cov.allFinite() ? cov.diagonal().maxCoeff() : std::numeric_limits<double>::infinity();
+  if (ok && c <= o.early_refusal_cov_factor * o.max_cov_diag) return false;
+  result->icp_inliers = plain.n_icp;
+  result->rgb_inliers = plain.n_rgb;
+  result->live_points = plain.n_live;
+  result->max_cov_diag = c;
+  result->why = TrackingFailure::kPoorlyConstrained;
+  result->failure = "pose poorly constrained before the full-resolution steps (covariance " +
+                    std::to_string(c) + ")";
+  return true;
+}
+
 // Fills the result's statistics and failure from the final evaluation.
 void Judge(const TrackerOptions& o, const Accum& final_acc, const Mat6& cov, bool cov_ok,
            const geometry::SE3& jump, const geometry::SE3& T_world_cam, int min_inliers,
@@ -739,7 +762,6 @@ TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPre
 
   const geometry::SE3 T_model_init = T_world_model.Inverse() * T_world_init;
   geometry::SE3 T = T_model_init;
-  if (o.require_lower_cost) result.cost_init = evaluate(0, T_model_init).cost;
   Basis basis = Mat6::Identity();
   if (o.degenerate_directions == DegenerateDirections::kKeepInitial) {
     basis = ConstrainedBasis(o, evaluate(0, T_model_init, /*robust=*/false).Hessian());
@@ -759,6 +781,9 @@ TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPre
   Accum final_acc;
   bool have_final = false;
   for (int l = kLevels - 1; l >= 0; --l) {
+    if (l == 0 && RefusedEarly(o, evaluate(0, T, /*robust=*/false), basis, &result)) {
+      return result;
+    }
     for (int it = 0; it < o.iterations[l]; ++it) {
       const Accum acc = evaluate(l, T);
       if (acc.n_icp + acc.n_rgb < 6) break;
@@ -775,6 +800,7 @@ TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPre
     }
   }
   if (!have_final) final_acc = evaluate(0, T);
+  if (o.require_lower_cost) result.cost_init = evaluate(0, T_model_init).cost;
   // The degeneracy check asks how well the geometry pins the pose down, so it uses the plain
   // least-squares information: Huber weights shrink it with the residuals (with a 4 mm threshold
   // on 7-Scenes the weighted covariance crossed max_cov_diag and tracking was lost for good).

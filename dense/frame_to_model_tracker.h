@@ -67,6 +67,12 @@ struct TrackerOptions {
   // for an initial pose measured elsewhere (the sparse tracker's), not for a motion prior.
   bool require_lower_cost = false;
   double max_cov_diag = 1e-3;  // of the inverse Gauss-Newton Hessian
+  // Once the coarse levels are done, the full-resolution covariance is measured before the
+  // full-resolution steps (most of the cost): above this factor times max_cov_diag the frame is
+  // refused there (kPoorlyConstrained), since those steps cannot pin down what the depth does not.
+  // 0 = off (the check then costs nothing). The depth source's default is
+  // dense::DefaultEarlyRefusalCovFactor (2 for network-like depth, off otherwise).
+  double early_refusal_cov_factor = 0.0;
   // A direction is also degenerate when the model pins it down much less than the best pinned
   // one: its eigenvalue of the plain Hessian, rotations scaled by the points' range so that both
   // read as point displacement (RelativeInformation), below this share of the largest. 0 = off.
@@ -103,7 +109,9 @@ struct TrackingResult {
   int live_points = 0;                 // live pixels with a vertex projecting into the model image
   double icp_rms = 0.0;                // metres
   double icp_rms_sigma = 0.0;          // whitened
-  double cost_init = 0.0, cost = 0.0;  // joint cost at the initial and the final pose
+  // Joint cost at the initial and the final pose (cost_init with require_lower_cost only; both 0
+  // for a frame refused before the full-resolution steps).
+  double cost_init = 0.0, cost = 0.0;
   double rgb_rms = 0.0;                // intensity units
   double max_cov_diag = 0.0;           // within the refined directions
   double relative_information = 0.0;   // RelativeInformation of the final pose's plain Hessian

@@ -72,6 +72,11 @@ TEST(Tracker, OptionsCheck) {
   o = {};
   o.icp_max_angle_deg = 95;
   EXPECT_THROW(FrameToModelTracker{o}, std::invalid_argument);
+  o = {};
+  o.early_refusal_cov_factor = 0.5;  // would refuse frames the final gate passes
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+  o.early_refusal_cov_factor = 0.0;
+  EXPECT_NO_THROW(o.Check());
 }
 
 class TrackerScene : public ::testing::Test {
@@ -228,6 +233,62 @@ TEST(Tracker, KeepInitialRefinesOnlyWhatTheModelConstrains) {
   EXPECT_LT(kept.T_world_cam.Rotation().AngleRad(), 1e-4);
   // A guess with nothing to refine against (no model) is still refused, not passed through.
   EXPECT_FALSE(FrameToModelTracker(keep).Track(live, ModelPrediction{}, T0, T_init, cam).ok);
+}
+
+// The flat wall of the test above leaves three directions free whatever the steps do: the frame
+// is refused before the full-resolution steps, where the check without it refuses it after them.
+// A frame that passes is not touched: the same pose, cost and steps bit for bit.
+TEST(Tracker, EarlyRefusalSkipsTheFullResolutionStepsOnly) {
+  const geometry::PinholeCamera cam(320, 240, 250, 250, 159.5, 119.5);
+  const cv::Mat bgr(240, 320, CV_8UC3, cv::Scalar(128, 128, 128));
+  SurfelMap map;
+  const SE3 T0;
+  for (int k = 0; k < 3; ++k) {
+    const InputFrame f = Preprocess(bgr, cv::Mat(240, 320, CV_32F, cv::Scalar(2.0f)), cam, {});
+    Fuse(map, f, Predict(map, cam, T0, k, {}), cam, T0, k, {});
+  }
+  const ModelPrediction model = Predict(map, cam, T0, 3, {});
+  const InputFrame live = Preprocess(bgr, cv::Mat(240, 320, CV_32F, cv::Scalar(1.97f)), cam, {});
+  const SE3 T_init(SO3(), Vec3(0.02, 0.0, 0.0));
+  TrackerOptions late;
+  late.early_refusal_cov_factor = 0.0;
+  late.require_lower_cost = true;
+  TrackerOptions early = late;
+  early.early_refusal_cov_factor = 2.0;
+  const TrackingResult a = FrameToModelTracker(early).Track(live, model, T0, T_init, cam);
+  const TrackingResult b = FrameToModelTracker(late).Track(live, model, T0, T_init, cam);
+  ASSERT_FALSE(a.ok || b.ok);
+  EXPECT_EQ(a.why, TrackingFailure::kPoorlyConstrained) << a.failure;
+  EXPECT_EQ(b.why, TrackingFailure::kPoorlyConstrained) << b.failure;
+  EXPECT_NE(a.failure.find("before the full-resolution steps"), std::string::npos) << a.failure;
+  EXPECT_EQ(b.failure.find("before the full-resolution steps"), std::string::npos) << b.failure;
+  EXPECT_LE(a.iterations, b.iterations);
+  EXPECT_EQ(a.cost, 0.0);  // no evaluation at a final pose
+  EXPECT_GT(b.cost, 0.0);
+  EXPECT_EQ(a.T_world_cam.Matrix(), T_init.Matrix());
+  EXPECT_GT(a.icp_inliers, 320 * 240 / 2);
+  EXPECT_EQ(a.cost_init, 0.0);
+  EXPECT_GT(b.cost_init, 0.0);
+}
+
+TEST_F(TrackerScene, EarlyRefusalLeavesAFrameThatPassesAsItWas) {
+  const SE3 T1 = T0_ * SE3(SO3::Exp(Vec3(0.01, -0.015, 0.008)), Vec3(0.02, -0.01, 0.03));
+  cv::Mat depth, bgr;
+  room_.Render(cam_, T1, &depth, &bgr);
+  const InputFrame f = Preprocess(bgr, depth, cam_, {});
+  TrackerOptions late;
+  late.early_refusal_cov_factor = 0.0;
+  late.require_lower_cost = true;
+  TrackerOptions early = late;
+  early.early_refusal_cov_factor = 1.0;  // the tightest allowed
+  const TrackingResult a = FrameToModelTracker(early).Track(f, model_, T0_, T0_, cam_);
+  const TrackingResult b = FrameToModelTracker(late).Track(f, model_, T0_, T0_, cam_);
+  ASSERT_TRUE(a.ok && b.ok) << a.failure << b.failure;
+  EXPECT_EQ(a.T_world_cam.Matrix(), b.T_world_cam.Matrix());
+  EXPECT_EQ(a.iterations, b.iterations);
+  EXPECT_EQ(a.cost, b.cost);
+  EXPECT_EQ(a.cost_init, b.cost_init);
+  EXPECT_EQ(a.max_cov_diag, b.max_cov_diag);
 }
 
 TEST(Tracker, RelativeInformationScalesRotationsByTheRange) {
