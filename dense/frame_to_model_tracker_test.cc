@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstdio>
 #include <limits>
+#include <tuple>
 
 #include "dense/test_scene.h"
 
@@ -201,22 +202,32 @@ TEST_F(TrackerScene, KeepInitialIsThePlainSolveWhenNothingIsDegenerate) {
   EXPECT_EQ(plain.T_world_cam.Matrix(), kept.T_world_cam.Matrix());
 }
 
-// A flat wall pins down the translation along its normal and the two tilts, nothing else. Plain
+// A flat wall 2 m ahead, fused three times at T0; the camera then moved 3 cm towards it and 5 cm
+// sideways, and the guess knows 2 cm of the latter.
+struct FlatWall {
+  FlatWall() {
+    for (int k = 0; k < 3; ++k) {
+      const InputFrame f = Preprocess(bgr, cv::Mat(240, 320, CV_32F, cv::Scalar(2.0f)), cam, {});
+      Fuse(map, f, Predict(map, cam, T0, k, {}), cam, T0, k, {});
+    }
+    model = Predict(map, cam, T0, 3, {});
+    live = Preprocess(bgr, cv::Mat(240, 320, CV_32F, cv::Scalar(1.97f)), cam, {});
+  }
+  const geometry::PinholeCamera cam{320, 240, 250, 250, 159.5, 119.5};
+  const cv::Mat bgr = cv::Mat(240, 320, CV_8UC3, cv::Scalar(128, 128, 128));
+  const SE3 T0;
+  const SE3 T_init{SO3(), Vec3(0.02, 0.0, 0.0)};
+  SurfelMap map;
+  ModelPrediction model;
+  InputFrame live;
+};
+
+// The wall pins down the translation along its normal and the two tilts, nothing else. Plain
 // tracking refuses the frame; kKeepInitial corrects the constrained directions and keeps the
 // initial pose's sideways offset (which the wall cannot tell), instead of sliding anywhere.
 TEST(Tracker, KeepInitialRefinesOnlyWhatTheModelConstrains) {
-  const geometry::PinholeCamera cam(320, 240, 250, 250, 159.5, 119.5);
-  const cv::Mat bgr(240, 320, CV_8UC3, cv::Scalar(128, 128, 128));
-  SurfelMap map;
-  const SE3 T0;
-  for (int k = 0; k < 3; ++k) {
-    const InputFrame f = Preprocess(bgr, cv::Mat(240, 320, CV_32F, cv::Scalar(2.0f)), cam, {});
-    Fuse(map, f, Predict(map, cam, T0, k, {}), cam, T0, k, {});
-  }
-  const ModelPrediction model = Predict(map, cam, T0, 3, {});
-  // The camera moved 3 cm towards the wall and 5 cm sideways; the guess knows 2 cm of the latter.
-  const InputFrame live = Preprocess(bgr, cv::Mat(240, 320, CV_32F, cv::Scalar(1.97f)), cam, {});
-  const SE3 T_init(SO3(), Vec3(0.02, 0.0, 0.0));
+  const FlatWall w;
+  const auto& [cam, model, live, T0, T_init] = std::tie(w.cam, w.model, w.live, w.T0, w.T_init);
   const TrackingResult plain = FrameToModelTracker().Track(live, model, T0, T_init, cam);
   EXPECT_FALSE(plain.ok);
   EXPECT_EQ(plain.why, TrackingFailure::kPoorlyConstrained) << plain.failure;
@@ -239,17 +250,8 @@ TEST(Tracker, KeepInitialRefinesOnlyWhatTheModelConstrains) {
 // is refused before the full-resolution steps, where the check without it refuses it after them.
 // A frame that passes is not touched: the same pose, cost and steps bit for bit.
 TEST(Tracker, EarlyRefusalSkipsTheFullResolutionStepsOnly) {
-  const geometry::PinholeCamera cam(320, 240, 250, 250, 159.5, 119.5);
-  const cv::Mat bgr(240, 320, CV_8UC3, cv::Scalar(128, 128, 128));
-  SurfelMap map;
-  const SE3 T0;
-  for (int k = 0; k < 3; ++k) {
-    const InputFrame f = Preprocess(bgr, cv::Mat(240, 320, CV_32F, cv::Scalar(2.0f)), cam, {});
-    Fuse(map, f, Predict(map, cam, T0, k, {}), cam, T0, k, {});
-  }
-  const ModelPrediction model = Predict(map, cam, T0, 3, {});
-  const InputFrame live = Preprocess(bgr, cv::Mat(240, 320, CV_32F, cv::Scalar(1.97f)), cam, {});
-  const SE3 T_init(SO3(), Vec3(0.02, 0.0, 0.0));
+  const FlatWall w;
+  const auto& [cam, model, live, T0, T_init] = std::tie(w.cam, w.model, w.live, w.T0, w.T_init);
   TrackerOptions late;
   late.early_refusal_cov_factor = 0.0;
   late.require_lower_cost = true;
