@@ -51,6 +51,11 @@ constexpr float kMaxDepthOther = 80.0f;
 // exact depth one frame in 927 was 45x above its final covariance (the coarse levels had left
 // it with 55 % instead of 77 % inliers) and was refused wrongly.
 constexpr double kEarlyRefusalCovFactorNetwork = 2.0;
+// And for the jump gates (TrackerOptions::early_refusal_jump_factor), measured on the whole default
+// loop with `predicted` (2026-12-22): of the 201 frames the coarse levels had moved more than
+// 0.6 m (twice the 0.3 m gate) from the sparse pose, 143 failed the jump gate at the end and 58
+// the covariance gate, none passed; at 1.5x one of 346 would have passed.
+constexpr double kEarlyRefusalJumpFactorNetwork = 2.0;
 
 TrackerOptions RefinerOptions(const DenseSlamOptions& o) {
   TrackerOptions t = o.tracker;
@@ -91,6 +96,10 @@ double DefaultEarlyRefusalCovFactor(const io::DepthNoiseModel& noise) {
   return noise.kind == io::DepthNoiseKind::kRelative ? kEarlyRefusalCovFactorNetwork : 0.0;
 }
 
+double DefaultEarlyRefusalJumpFactor(const io::DepthNoiseModel& noise) {
+  return noise.kind == io::DepthNoiseKind::kRelative ? kEarlyRefusalJumpFactorNetwork : 0.0;
+}
+
 std::string TrackingInitName(TrackingInit init) {
   switch (init) {
     case TrackingInit::kNone:
@@ -114,6 +123,7 @@ void ApplyDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* options
   options->map.c_stable = DefaultStableConfidence(noise);
   options->stable_tracking_coverage = DefaultStableTrackingCoverage(noise);
   options->tracker.early_refusal_cov_factor = DefaultEarlyRefusalCovFactor(noise);
+  options->tracker.early_refusal_jump_factor = DefaultEarlyRefusalJumpFactor(noise);
 }
 
 void ResolveDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* options) {
@@ -131,6 +141,9 @@ void ResolveDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* optio
   if (options->tracker.early_refusal_cov_factor < 0.0) {
     options->tracker.early_refusal_cov_factor = DefaultEarlyRefusalCovFactor(noise);
   }
+  if (options->tracker.early_refusal_jump_factor < 0.0) {
+    options->tracker.early_refusal_jump_factor = DefaultEarlyRefusalJumpFactor(noise);
+  }
 }
 
 void MarkDepthNoiseFromSource(DenseSlamOptions* options) {
@@ -138,7 +151,7 @@ void MarkDepthNoiseFromSource(DenseSlamOptions* options) {
   options->map.c_stable = 0.0f;
   options->preprocess.max_depth = options->prediction_max_depth = 0.0f;
   options->stable_tracking_coverage = -1.0f;
-  options->tracker.early_refusal_cov_factor = -1.0;
+  options->tracker.early_refusal_cov_factor = options->tracker.early_refusal_jump_factor = -1.0;
 }
 
 void DenseSlamOptions::Check() const {

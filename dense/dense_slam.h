@@ -76,12 +76,14 @@ float DefaultMaxDepth(const io::DepthNoiseModel& noise);
 // TrackerOptions::early_refusal_cov_factor for a source: 2 for relative (network) noise, 0 (off)
 // otherwise (the measurement is in dense_slam.cc).
 double DefaultEarlyRefusalCovFactor(const io::DepthNoiseModel& noise);
+// TrackerOptions::early_refusal_jump_factor for a source: the same split (2 / off).
+double DefaultEarlyRefusalJumpFactor(const io::DepthNoiseModel& noise);
 
 // Sets the noise model of fusion and tracking and the stable threshold for a depth source.
 void ApplyDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* options);
 // A configuration's placeholders: noise models marked from-source, c_stable 0, the depth
-// cut-offs 0, stable_tracking_coverage -1 and tracker.early_refusal_cov_factor -1 mean "what the
-// depth source states"; Resolve fills
+// cut-offs 0, stable_tracking_coverage -1 and the tracker's early refusal factors -1 mean "what
+// the depth source states"; Resolve fills
 // only those, so values a user set are kept.
 void MarkDepthNoiseFromSource(DenseSlamOptions* options);
 void ResolveDepthNoise(const io::DepthNoiseModel& noise, DenseSlamOptions* options);

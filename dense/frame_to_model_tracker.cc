@@ -277,8 +277,9 @@ void TrackerOptions::Check() const {
   if (!(min_relative_information >= 0.0) || !(min_relative_information < 1.0)) {
     throw std::invalid_argument("TrackerOptions: min_relative_information must be in [0, 1)");
   }
-  if (!(early_refusal_cov_factor == 0.0 || early_refusal_cov_factor >= 1.0)) {
-    throw std::invalid_argument("TrackerOptions: early_refusal_cov_factor must be 0 or >= 1");
+  if (!(early_refusal_cov_factor == 0.0 || early_refusal_cov_factor >= 1.0) ||
+      !(early_refusal_jump_factor == 0.0 || early_refusal_jump_factor >= 1.0)) {
+    throw std::invalid_argument("TrackerOptions: the early refusal factors must be 0 or >= 1");
   }
 }
 
@@ -629,10 +630,24 @@ Mat6 Covariance(const Mat6& H_plain, const Basis& B, bool* ok) {
   return V * eig.eigenvalues().cwiseInverse().asDiagonal() * V.transpose();
 }
 
+// Before the full-resolution steps: true (and the result filled as a kJump failure) when the
+// coarse levels moved the pose by more than early_refusal_jump_factor x the jump limits.
+bool JumpedTooFarEarly(const TrackerOptions& o, const geometry::SE3& jump, TrackingResult* result) {
+  const double f = o.early_refusal_jump_factor;
+  if (f <= 0.0) return false;
+  const double t = jump.Translation().norm(), deg = jump.Rotation().AngleRad() / kDegToRad;
+  if (t <= f * o.max_translation_jump_m && deg <= f * o.max_rotation_jump_deg) return false;
+  result->why = TrackingFailure::kJump;
+  result->failure =
+      "pose jumped too far from the initial guess before the full-resolution steps (" +
+      std::to_string(t) + " m, " + std::to_string(deg) + " deg)";
+  return true;
+}
+
 // Before the full-resolution steps: true (and the result filled as a kPoorlyConstrained failure)
 // when the plain covariance at T is above early_refusal_cov_factor x max_cov_diag.
-bool RefusedEarly(const TrackerOptions& o, const Accum& plain, const Basis& B,
-                  TrackingResult* result) {
+bool PoorlyConstrainedEarly(const TrackerOptions& o, const Accum& plain, const Basis& B,
+                            TrackingResult* result) {
   if (o.early_refusal_cov_factor <= 0.0) return false;
   bool ok = false;
   const Mat6 cov = Covariance(plain.Hessian(), B, &ok);
@@ -781,7 +796,8 @@ TrackingResult FrameToModelTracker::Track(const InputFrame& live, const ModelPre
   Accum final_acc;
   bool have_final = false;
   for (int l = kLevels - 1; l >= 0; --l) {
-    if (l == 0 && RefusedEarly(o, evaluate(0, T, /*robust=*/false), basis, &result)) {
+    if (l == 0 && (JumpedTooFarEarly(o, T_model_init.Inverse() * T, &result) ||
+                   PoorlyConstrainedEarly(o, evaluate(0, T, /*robust=*/false), basis, &result))) {
       return result;
     }
     for (int it = 0; it < o.iterations[l]; ++it) {

@@ -73,6 +73,11 @@ struct TrackerOptions {
   // 0 = off (the check then costs nothing). The depth source's default is
   // dense::DefaultEarlyRefusalCovFactor (2 for network-like depth, off otherwise).
   double early_refusal_cov_factor = 0.0;
+  // The same for the jump gates: a frame the coarse levels moved from the initial pose by more
+  // than this factor times max_translation_jump_m or max_rotation_jump_deg is refused there
+  // (kJump), without an evaluation. 0 = off; the source's default is
+  // dense::DefaultEarlyRefusalJumpFactor (2 for network-like depth, off otherwise).
+  double early_refusal_jump_factor = 0.0;
   // A direction is also degenerate when the model pins it down much less than the best pinned
   // one: its eigenvalue of the plain Hessian, rotations scaled by the points' range so that both
   // read as point displacement (RelativeInformation), below this share of the largest. 0 = off.

@@ -78,6 +78,8 @@ TEST(Tracker, OptionsCheck) {
   EXPECT_THROW(o.Check(), std::invalid_argument);
   o.early_refusal_cov_factor = 0.0;
   EXPECT_NO_THROW(o.Check());
+  o.early_refusal_jump_factor = 0.5;
+  EXPECT_THROW(o.Check(), std::invalid_argument);
 }
 
 class TrackerScene : public ::testing::Test {
@@ -91,6 +93,13 @@ class TrackerScene : public ::testing::Test {
       Fuse(map_, f, Predict(map_, cam_, T0_, k, {}), cam_, T0_, k, {});
     }
     model_ = Predict(map_, cam_, T0_, 3, {});
+  }
+  // The room seen after a small motion from T0 (3.7 cm, 1.1 deg).
+  InputFrame SmallMotionFrame() const {
+    const SE3 T1 = T0_ * SE3(SO3::Exp(Vec3(0.01, -0.015, 0.008)), Vec3(0.02, -0.01, 0.03));
+    cv::Mat depth, bgr;
+    room_.Render(cam_, T1, &depth, &bgr);
+    return Preprocess(bgr, depth, cam_, {});
   }
   testing::BoxRoom room_;
   geometry::PinholeCamera cam_{320, 240, 250, 250, 159.5, 119.5};
@@ -246,6 +255,22 @@ TEST(Tracker, KeepInitialRefinesOnlyWhatTheModelConstrains) {
   EXPECT_FALSE(FrameToModelTracker(keep).Track(live, ModelPrediction{}, T0, T_init, cam).ok);
 }
 
+// `early` refused for `why` before the full-resolution steps (no evaluation at a final pose, the
+// pose left at the guess), `late` for the same reason after them.
+void ExpectRefusedBeforeAndAfterTheSteps(const TrackingResult& early, const TrackingResult& late,
+                                         TrackingFailure why, const SE3& T_guess) {
+  ASSERT_FALSE(early.ok || late.ok);
+  EXPECT_EQ(early.why, why) << early.failure;
+  EXPECT_EQ(late.why, why) << late.failure;
+  const std::string before = "before the full-resolution steps";
+  EXPECT_NE(early.failure.find(before), std::string::npos) << early.failure;
+  EXPECT_EQ(late.failure.find(before), std::string::npos) << late.failure;
+  EXPECT_LE(early.iterations, late.iterations);
+  EXPECT_EQ(early.cost, 0.0);
+  EXPECT_GT(late.cost, 0.0);
+  EXPECT_EQ(early.T_world_cam.Matrix(), T_guess.Matrix());
+}
+
 // The flat wall of the test above leaves three directions free whatever the steps do: the frame
 // is refused before the full-resolution steps, where the check without it refuses it after them.
 // A frame that passes is not touched: the same pose, cost and steps bit for bit.
@@ -259,30 +284,20 @@ TEST(Tracker, EarlyRefusalSkipsTheFullResolutionStepsOnly) {
   early.early_refusal_cov_factor = 2.0;
   const TrackingResult a = FrameToModelTracker(early).Track(live, model, T0, T_init, cam);
   const TrackingResult b = FrameToModelTracker(late).Track(live, model, T0, T_init, cam);
-  ASSERT_FALSE(a.ok || b.ok);
-  EXPECT_EQ(a.why, TrackingFailure::kPoorlyConstrained) << a.failure;
-  EXPECT_EQ(b.why, TrackingFailure::kPoorlyConstrained) << b.failure;
-  EXPECT_NE(a.failure.find("before the full-resolution steps"), std::string::npos) << a.failure;
-  EXPECT_EQ(b.failure.find("before the full-resolution steps"), std::string::npos) << b.failure;
-  EXPECT_LE(a.iterations, b.iterations);
-  EXPECT_EQ(a.cost, 0.0);  // no evaluation at a final pose
-  EXPECT_GT(b.cost, 0.0);
-  EXPECT_EQ(a.T_world_cam.Matrix(), T_init.Matrix());
+  ExpectRefusedBeforeAndAfterTheSteps(a, b, TrackingFailure::kPoorlyConstrained, T_init);
   EXPECT_GT(a.icp_inliers, 320 * 240 / 2);
   EXPECT_EQ(a.cost_init, 0.0);
   EXPECT_GT(b.cost_init, 0.0);
 }
 
 TEST_F(TrackerScene, EarlyRefusalLeavesAFrameThatPassesAsItWas) {
-  const SE3 T1 = T0_ * SE3(SO3::Exp(Vec3(0.01, -0.015, 0.008)), Vec3(0.02, -0.01, 0.03));
-  cv::Mat depth, bgr;
-  room_.Render(cam_, T1, &depth, &bgr);
-  const InputFrame f = Preprocess(bgr, depth, cam_, {});
+  const InputFrame f = SmallMotionFrame();
   TrackerOptions late;
   late.early_refusal_cov_factor = 0.0;
   late.require_lower_cost = true;
   TrackerOptions early = late;
   early.early_refusal_cov_factor = 1.0;  // the tightest allowed
+  early.early_refusal_jump_factor = 1.0;
   const TrackingResult a = FrameToModelTracker(early).Track(f, model_, T0_, T0_, cam_);
   const TrackingResult b = FrameToModelTracker(late).Track(f, model_, T0_, T0_, cam_);
   ASSERT_TRUE(a.ok && b.ok) << a.failure << b.failure;
@@ -291,6 +306,19 @@ TEST_F(TrackerScene, EarlyRefusalLeavesAFrameThatPassesAsItWas) {
   EXPECT_EQ(a.cost, b.cost);
   EXPECT_EQ(a.cost_init, b.cost_init);
   EXPECT_EQ(a.max_cov_diag, b.max_cov_diag);
+}
+
+// A 3.7 cm motion against a 1 cm jump gate: with the jump factor at 2 the coarse levels have
+// already moved the pose past 2 cm, so the frame is refused there; without it, after the steps.
+TEST_F(TrackerScene, EarlyJumpRefusalComesBeforeTheFullResolutionSteps) {
+  const InputFrame f = SmallMotionFrame();
+  TrackerOptions late;
+  late.max_translation_jump_m = 0.01f;
+  TrackerOptions early = late;
+  early.early_refusal_jump_factor = 2.0;
+  const TrackingResult a = FrameToModelTracker(early).Track(f, model_, T0_, T0_, cam_);
+  const TrackingResult b = FrameToModelTracker(late).Track(f, model_, T0_, T0_, cam_);
+  ExpectRefusedBeforeAndAfterTheSteps(a, b, TrackingFailure::kJump, T0_);
 }
 
 TEST(Tracker, RelativeInformationScalesRotationsByTheRange) {

@@ -55,9 +55,9 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(TrackerOptions, iterations, convergence_eps, 
                                    w_rgb, rgb_huber, rgb_max_depth_diff_m, rotation_prealign,
                                    filtered_live_vertices, min_inlier_fraction, min_inlier_share,
                                    max_icp_rms_sigma, require_lower_cost, max_cov_diag,
-                                   early_refusal_cov_factor, min_relative_information,
-                                   degenerate_directions, max_translation_jump_m,
-                                   max_rotation_jump_deg)
+                                   early_refusal_cov_factor, early_refusal_jump_factor,
+                                   min_relative_information, degenerate_directions,
+                                   max_translation_jump_m, max_rotation_jump_deg)
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE(DeformationGraphOptions, k, node_every_n_surfels, max_nodes,
                                    candidate_window, w_rot, w_reg, w_con, max_iterations,
                                    num_threads, min_mean_error_before, max_mean_error_after,
@@ -206,8 +206,8 @@ static_assert(sizeof(hsdslam::sparse::SparseSlamOptions) == 312,
 static_assert(sizeof(hsdslam::dense::SurfelMapOptions) == 12, "a field was added: list it above");
 static_assert(sizeof(hsdslam::dense::PreprocessOptions) == 20, "a field was added: list it above");
 static_assert(sizeof(hsdslam::dense::FusionOptions) == 80, "a field was added: list it above");
-static_assert(sizeof(hsdslam::dense::TrackerOptions) == 160, "a field was added: list it above");
-static_assert(sizeof(hsdslam::dense::DenseSlamOptions) == 440, "a field was added: list it above");
+static_assert(sizeof(hsdslam::dense::TrackerOptions) == 168, "a field was added: list it above");
+static_assert(sizeof(hsdslam::dense::DenseSlamOptions) == 448, "a field was added: list it above");
 static_assert(sizeof(hsdslam::dense::LocalLoopOptions) == 136, "a field was added: list it above");
 static_assert(sizeof(hsdslam::dense::DeformationGraphOptions) == 80,
               "a field was added: list it above");
@@ -218,5 +218,5 @@ static_assert(sizeof(hsdslam::depth::ScaleRecoveryOptions) == 112,
               "a field was added: list it above");
 static_assert(sizeof(hsdslam::depth::DepthSourceOptions) == 520,
               "a field was added: list it above");
-static_assert(sizeof(hsdslam::pipeline::HybridSlamOptions) == 872,
+static_assert(sizeof(hsdslam::pipeline::HybridSlamOptions) == 880,
               "a field was added: list it above");

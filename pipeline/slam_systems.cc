@@ -377,6 +377,7 @@ void DenseSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) con
   s["depth_cutoff_m"] = slam_.options().preprocess.max_depth;
   s["stable_tracking_coverage"] = slam_.options().stable_tracking_coverage;
   s["early_refusal_cov_factor"] = slam_.options().tracker.early_refusal_cov_factor;
+  s["early_refusal_jump_factor"] = slam_.options().tracker.early_refusal_jump_factor;
   s["tracked"] = tracked_;
   s["failed"] = frames_ - tracked_ - repeated_;  // repeated depth frames are not failures
   s["surfels"] = slam_.map().size();
@@ -547,6 +548,7 @@ void HybridSystem::WriteOutputs(const fs::path& out, nlohmann::json* summary) co
   s["depth_cutoff_m"] = slam_.options().dense.preprocess.max_depth;
   s["stable_tracking_coverage"] = slam_.options().dense.stable_tracking_coverage;
   s["early_refusal_cov_factor"] = slam_.options().dense.tracker.early_refusal_cov_factor;
+  s["early_refusal_jump_factor"] = slam_.options().dense.tracker.early_refusal_jump_factor;
   s["pose_source"] = sources_;
   s["pose_reason"] = reasons_;
   s["sparse_states"] = states_;
