@@ -630,17 +630,24 @@ Mat6 Covariance(const Mat6& H_plain, const Basis& B, bool* ok) {
   return V * eig.eigenvalues().cwiseInverse().asDiagonal() * V.transpose();
 }
 
+// The jump gates (max_translation_jump_m, max_rotation_jump_deg) scaled by `scale`; false for a
+// non-finite jump.
+bool WithinJumpGates(const TrackerOptions& o, const geometry::SE3& jump, double scale) {
+  return jump.Translation().norm() <= scale * o.max_translation_jump_m &&
+         jump.Rotation().AngleRad() <= scale * o.max_rotation_jump_deg * kDegToRad;
+}
+
 // Before the full-resolution steps: true (and the result filled as a kJump failure) when the
 // coarse levels moved the pose by more than early_refusal_jump_factor x the jump limits.
 bool JumpedTooFarEarly(const TrackerOptions& o, const geometry::SE3& jump, TrackingResult* result) {
-  const double f = o.early_refusal_jump_factor;
-  if (f <= 0.0) return false;
-  const double t = jump.Translation().norm(), deg = jump.Rotation().AngleRad() / kDegToRad;
-  if (t <= f * o.max_translation_jump_m && deg <= f * o.max_rotation_jump_deg) return false;
+  if (o.early_refusal_jump_factor <= 0.0 || WithinJumpGates(o, jump, o.early_refusal_jump_factor)) {
+    return false;
+  }
   result->why = TrackingFailure::kJump;
   result->failure =
       "pose jumped too far from the initial guess before the full-resolution steps (" +
-      std::to_string(t) + " m, " + std::to_string(deg) + " deg)";
+      std::to_string(jump.Translation().norm()) + " m, " +
+      std::to_string(jump.Rotation().AngleRad() / kDegToRad) + " deg)";
   return true;
 }
 
@@ -700,8 +707,7 @@ void Judge(const TrackerOptions& o, const Accum& final_acc, const Mat6& cov, boo
     result->why = TrackingFailure::kPoorlyConstrained;
     result->failure = "pose poorly constrained (relative information " +
                       std::to_string(result->relative_information) + ")";
-  } else if (!(jump.Translation().norm() <= o.max_translation_jump_m) ||
-             !(jump.Rotation().AngleRad() <= o.max_rotation_jump_deg * kDegToRad)) {
+  } else if (!WithinJumpGates(o, jump, 1.0)) {
     result->why = TrackingFailure::kJump;
     result->failure = "pose jumped too far from the initial guess";
   } else if (!T_world_cam.Matrix().allFinite()) {
